@@ -1,0 +1,58 @@
+// nanobind binding for alpha_wrap.hpp. Nothing but argument passing lives here.
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+
+#include <cstdint>
+#include <utility>
+
+#include "alpha_wrap.hpp"
+
+namespace nb = nanobind;
+
+namespace {
+
+template <typename T>
+nb::ndarray<nb::numpy, T, nb::shape<-1, 3>> to_numpy(std::vector<T>&& data) {
+  auto* owned = new std::vector<T>(std::move(data));
+  nb::capsule owner(owned, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+  return nb::ndarray<nb::numpy, T, nb::shape<-1, 3>>(owned->data(), {owned->size() / 3, 3}, owner);
+}
+
+template <typename Scalar, typename Index>
+nb::tuple wrap(nb::ndarray<const Scalar, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> vertices,
+               nb::ndarray<const Index, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> faces,
+               double alpha, double offset, bool relative) {
+  cgal_wrap::Wrap out;
+  {
+    nb::gil_scoped_release release;  // the whole validation + CGAL call runs without the GIL
+    try {
+      out = cgal_wrap::alpha_wrap<Scalar, Index>(vertices.data(), vertices.shape(0), faces.data(),
+                                                 faces.shape(0), alpha, offset, relative);
+    } catch (const cgal_wrap::InputError& e) {
+      nb::gil_scoped_acquire acquire;
+      throw nb::value_error(e.message.c_str());
+    }
+  }
+  return nb::make_tuple(to_numpy(std::move(out.vertices)), to_numpy(std::move(out.faces)));
+}
+
+template <typename Scalar, typename Index>
+void bind(nb::module_& m) {
+  m.def("_alpha_wrap", &wrap<Scalar, Index>, nb::arg("vertices"), nb::arg("faces"), nb::arg("alpha"),
+        nb::arg("offset"), nb::arg("relative"));
+}
+
+}  // namespace
+
+NB_MODULE(_cgal_wrap, m) {
+  // Exact dtype matches are tried first (no copy); nanobind converts other dtypes on a second pass.
+  bind<double, std::int32_t>(m);
+  bind<double, std::int64_t>(m);
+  bind<double, std::uint32_t>(m);
+  bind<double, std::uint64_t>(m);
+  bind<float, std::int32_t>(m);
+  bind<float, std::int64_t>(m);
+  bind<float, std::uint32_t>(m);
+  bind<float, std::uint64_t>(m);
+  m.attr("CGAL_VERSION") = cgal_wrap::cgal_version();
+}
