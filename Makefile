@@ -1,0 +1,28 @@
+# datagen: `make demo` and `make test` each work on a fresh clone (both depend on setup).
+PY := .venv/bin/python
+STAMP := .venv/.setup-stamp
+MANIFEST ?= manifests/train.toml
+OUT ?= out/shards
+JOBS ?= 2
+
+.PHONY: setup demo test bench shards dqs audit clean
+
+setup: $(STAMP)
+
+# re-run setup only when what it builds from changes
+$(STAMP): pyproject.toml scripts/setup.sh scripts/setup-cgal.sh cgal_wrap/CMakeLists.txt \
+          cgal_wrap/alpha_wrap.cpp cgal_wrap/alpha_wrap.hpp cgal_wrap/module.cpp
+	bash scripts/setup.sh
+	touch $@
+
+demo: setup
+	$(PY) -m datagen.demo
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	$(PY) bench/run_all.py
+
+clean:
+	rm -rf build out .pytest_cache

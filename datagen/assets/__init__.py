@@ -1,0 +1,1 @@
+"""Input side: rigged characters and motion clips, their readers, retargeting, procedural defaults."""

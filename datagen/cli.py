@@ -1,0 +1,101 @@
+"""``datagen`` command line. Each subcommand's work lives in its own module (imported lazily,
+so ``datagen --help`` and ``datagen wrap`` do not pay for what they do not use)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .errors import ConfigError, DatagenError
+
+# subcommand -> (module, handler); a handler takes the parsed args and returns an exit code
+_HANDLERS = {
+    "wrap": ("datagen.wrap", "cmd_wrap"),
+    "inspect": ("datagen.assets.inspect", "cmd_inspect"),
+    "pose": ("datagen.assets.pose_io", "cmd_pose"),
+    "assets": ("datagen.assets.procedural", "cmd_assets"),
+    "plan": ("datagen.manifest", "cmd_plan"),
+    "build": ("datagen.executors.base", "cmd_build"),
+    "validate": ("datagen.shards.validate", "cmd_validate"),
+    "audit": ("datagen.audit.report", "cmd_audit"),
+    "select-stress": ("datagen.audit.report", "cmd_select_stress"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="datagen", description="Training-data synthesis for latent 3D character posing models.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("wrap", help="alpha-wrap a mesh file (any format trimesh reads)")
+    s.add_argument("mesh")
+    s.add_argument("-o", "--out", required=True, help="output mesh (.ply, .obj, .stl, .glb)")
+    s.add_argument("--alpha", type=float, default=None, help="alpha (default 0.02 relative)")
+    s.add_argument("--offset", type=float, default=None, help="offset (default 0.001 relative)")
+    s.add_argument("--absolute", action="store_true",
+                   help="alpha and offset in mesh units instead of bbox-diagonal fractions")
+
+    s = sub.add_parser("inspect", help="describe a character or motion file")
+    s.add_argument("path")
+    s.add_argument("--json", action="store_true", help="print exactly one JSON object")
+
+    s = sub.add_parser("pose", help="pose a character and write the skinned mesh")
+    s.add_argument("character")
+    g = s.add_mutually_exclusive_group(required=True)
+    g.add_argument("--motion", help="BVH clip, retargeted onto the character")
+    g.add_argument("--pose", help="POSE.json: joint name or '#<node>' -> quaternion [w, x, y, z]")
+    s.add_argument("--frame", type=int, default=0, help="frame of --motion (default 0)")
+    s.add_argument("--skinning", choices=("lbs", "dqs"), default="lbs")
+    s.add_argument("-o", "--out", required=True, help="OUT.ply | .obj | .glb | .npz")
+
+    s = sub.add_parser("assets", help="write procedural rigged characters and BVH clips")
+    s.add_argument("--out", required=True)
+    s.add_argument("--characters", type=int, default=4)
+    s.add_argument("--seed", type=int, default=0)
+
+    s = sub.add_parser("plan", help="print what a manifest would build, without building")
+    s.add_argument("manifest")
+
+    s = sub.add_parser("build", help="build the shards of a manifest")
+    s.add_argument("manifest")
+    s.add_argument("--out", required=True)
+    s.add_argument("--jobs", type=int, default=1)
+    s.add_argument("--backend", choices=("local", "dask"), default="local")
+    s.add_argument("--scheduler", default=None, help="dask scheduler address tcp://HOST:PORT")
+    s.add_argument("--pair-timeout", type=float, default=300.0)
+    s.add_argument("--force", action="store_true", help="rebuild complete shards too")
+    s.add_argument("--quiet", action="store_true")
+
+    s = sub.add_parser("validate", help="check shards against the schema and invariants")
+    s.add_argument("dir")
+
+    s = sub.add_parser("audit", help="alpha-wrap defect audit of shards or a manifest")
+    s.add_argument("source", help="SHARD_DIR or MANIFEST")
+    s.add_argument("--out", required=True)
+
+    s = sub.add_parser("select-stress", help="pick the K pairs with the highest self-contact score")
+    s.add_argument("manifest")
+    s.add_argument("--count", type=int, default=30)
+    s.add_argument("-o", "--out", required=True)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    module, name = _HANDLERS[args.command]
+    try:
+        handler = getattr(importlib.import_module(module), name)
+        return int(handler(args) or 0)
+    except ConfigError as e:
+        print(f"datagen {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except DatagenError as e:
+        print(f"datagen {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
+        print(f"datagen {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""The pair record: the one type that flows from pair synthesis to the shards (the trainer's contract).
+
+Frames and units: every coordinate is in the pair's **normalized canonical frame** (see
+``geometry/normalize.py``): a similarity transform ``N`` of the source pose's asset world space
+(hips frame when known, centred and scaled so source and target fit in ``[-0.95, 0.95]^3``).
+``to_asset`` maps normalized coordinates back to the asset's world coordinates (file units).
+Normals are unit vectors in the same frame. Points are stored as ``(x, y, z, nx, ny, nz)``.
+
+Sizes: ``n`` surface points (32768), ``a`` anchors (4096), ``c`` completion anchors (512),
+``k`` joints (the character's skeleton).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+
+
+class FieldSpec(NamedTuple):
+    """How one record field is typed: ``kind`` is "str", "int", "float", "array" (fixed shape,
+    sizes from the pair parameters) or "joint" (first axis = the skeleton's k); ``shape`` uses
+    the symbols n, a, c, k."""
+
+    kind: str
+    dtype: str
+    shape: tuple
+    doc: str
+
+
+#: Every field, its type and meaning: declared once; ``shards/schema.py`` derives the Arrow
+#: schema from it and ``validate`` checks against it.
+FIELDS: dict[str, FieldSpec] = {
+    "pair_id": FieldSpec("str", "str", (), "unique id: '<character>|<src motion>:<frame>|<tgt motion>:<frame>|<skinning>'"),
+    "split": FieldSpec("str", "str", (), "split name (train, test, ...)"),
+    "character": FieldSpec("str", "str", (), "character id (file name or procedural id)"),
+    "source_motion": FieldSpec("str", "str", (), "source clip id, 'rest' for the bind pose"),
+    "source_frame": FieldSpec("int", "int32", (), "source frame index, -1 for the bind pose"),
+    "target_motion": FieldSpec("str", "str", (), "target clip id, 'rest' for the bind pose"),
+    "target_frame": FieldSpec("int", "int32", (), "target frame index, -1 for the bind pose"),
+    "skinning": FieldSpec("str", "str", (), "'lbs' or 'dqs'"),
+    "source_points": FieldSpec("array", "float32", ("n", 6), "points + unit normals sampled on the wrapped source"),
+    "source_bone": FieldSpec("array", "int32", ("n",), "joint of largest blended skin weight per source point"),
+    "anchor_idx": FieldSpec("array", "int32", ("a",), "FPS order of anchors, indices into source_points"),
+    "source_proj": FieldSpec("array", "float32", ("n", 3), "source points projected on their bone's cylinder"),
+    "target_proj": FieldSpec("array", "float32", ("n", 3), "bone_rigid[source_bone] applied to source_proj"),
+    "target_anchors": FieldSpec("array", "float32", ("a", 3), "anchors carried to the target pose by skinning"),
+    "target_points": FieldSpec("array", "float32", ("n", 6), "points + unit normals sampled on the clean target"),
+    "completion_anchors": FieldSpec("array", "float32", ("c", 3), "FPS continuation over target_points from target_anchors"),
+    "completion_dist": FieldSpec("array", "float32", ("c",), "distance of each completion anchor at selection (non-increasing)"),
+    "bone_names": FieldSpec("joint", "str", ("k",), "joint names of the character"),
+    "bone_parents": FieldSpec("joint", "int32", ("k",), "parent joint index, -1 for roots"),
+    "source_bones": FieldSpec("joint", "float32", ("k", 6), "bone (head xyz, tail xyz) in the source pose"),
+    "target_bones": FieldSpec("joint", "float32", ("k", 6), "bone (head xyz, tail xyz) in the target pose"),
+    "bone_radius": FieldSpec("joint", "float32", ("k",), "cylinder radius per bone (0.25 x source bone length)"),
+    "bone_rigid": FieldSpec("joint", "float32", ("k", 4, 4), "rigid motion per bone, source -> target, normalized frame"),
+    "to_asset": FieldSpec("array", "float64", (4, 4), "normalized frame -> asset world coordinates (source pose)"),
+    "wrap_faces": FieldSpec("int", "int32", (), "face count of the alpha wrap (0 when wrap is off)"),
+    "wrap_seconds": FieldSpec("float", "float64", (), "seconds spent in the alpha wrap of this pair's source"),
+}
+
+
+@dataclass(slots=True, eq=False)
+class PairRecord:
+    """One (character, source pose, target pose) training pair; see ``FIELDS`` for each field."""
+
+    pair_id: str
+    split: str
+    character: str
+    source_motion: str
+    source_frame: int
+    target_motion: str
+    target_frame: int
+    skinning: str
+    source_points: np.ndarray
+    source_bone: np.ndarray
+    anchor_idx: np.ndarray
+    source_proj: np.ndarray
+    target_proj: np.ndarray
+    target_anchors: np.ndarray
+    target_points: np.ndarray
+    completion_anchors: np.ndarray
+    completion_dist: np.ndarray
+    bone_names: list
+    bone_parents: np.ndarray
+    source_bones: np.ndarray
+    target_bones: np.ndarray
+    bone_radius: np.ndarray
+    bone_rigid: np.ndarray
+    to_asset: np.ndarray
+    wrap_faces: int
+    wrap_seconds: float
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+assert list(FIELDS) == [f.name for f in fields(PairRecord)], "FIELDS and PairRecord disagree"

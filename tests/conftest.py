@@ -1,0 +1,38 @@
+"""Shared fixtures: paths to ../shared/realdata and ../shared/oracle (tests skip with a reason
+when absent), and small procedural meshes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+REALDATA = SHARED / "realdata"
+ORACLE = SHARED / "oracle"
+CHARACTERS = REALDATA / "characters"
+MOTIONS = REALDATA / "motions"
+
+
+def realdata_file(name: str) -> Path:
+    """Path of a real character or motion file; skips the test when ../shared/realdata lacks it."""
+    for folder in (CHARACTERS, MOTIONS):
+        p = folder / name
+        if p.exists():
+            return p
+    pytest.skip(f"../shared/realdata has no {name} (real-data tests run only beside a shared/ checkout)")
+
+
+@pytest.fixture
+def realdata() -> Path:
+    if not REALDATA.is_dir():
+        pytest.skip("../shared/realdata is absent (real-data tests run only beside a shared/ checkout)")
+    return REALDATA
+
+
+@pytest.fixture
+def oracle() -> Path:
+    if not (ORACLE / "index.json").exists():
+        pytest.skip("../shared/oracle is absent (Blender reference tests need it)")
+    return ORACLE
