@@ -37,6 +37,33 @@ def wrap_mesh(vertices: np.ndarray, faces: np.ndarray, alpha: float = constants.
     return WrapResult(v, f, time.perf_counter() - t0)
 
 
+def capsule_figure() -> tuple[np.ndarray, np.ndarray]:
+    """The embedded test mesh: a triangle soup of overlapping capsules (a stick figure).
+
+    Returns vertices (v, 3) float64 and faces (f, 3) int64; parts intersect and are not merged,
+    the kind of input alpha wrapping is for.
+    """
+    import trimesh
+
+    parts = []
+    for (a, b, r) in [((0, 0, 0), (0, 1.0, 0), 0.15),     # torso
+                      ((0, 0.9, 0), (0.6, 0.7, 0), 0.06),  # arms
+                      ((0, 0.9, 0), (-0.6, 0.7, 0), 0.06),
+                      ((0.05, 0, 0), (0.15, -0.9, 0), 0.08),  # legs
+                      ((-0.05, 0, 0), (-0.15, -0.9, 0), 0.08)]:
+        a, b = np.array(a, float), np.array(b, float)
+        c = trimesh.creation.capsule(height=np.linalg.norm(b - a), radius=r, count=[16, 16])
+        # trimesh capsules run along +Z centred on the origin: rotate onto a -> b
+        T = trimesh.geometry.align_vectors([0, 0, 1], (b - a) / np.linalg.norm(b - a))
+        T[:3, 3] = (a + b) / 2
+        c.apply_transform(T)
+        parts.append(c)
+    offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
+    v = np.concatenate([p.vertices for p in parts])
+    f = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
+    return v, f
+
+
 def cmd_wrap(args) -> int:
     import trimesh
 
