@@ -26,3 +26,12 @@ bench: setup
 
 clean:
 	rm -rf build out .pytest_cache
+
+shards: setup
+	$(PY) -m datagen.cli build $(MANIFEST) --out $(OUT) --jobs $(JOBS)
+
+dqs: setup
+	$(PY) -m datagen.cli build manifests/dqs_finetune.toml --out $(or $(DQS_OUT),out/dqs_finetune) --jobs $(JOBS)
+
+audit: setup
+	$(PY) -m datagen.cli audit $(or $(SHARDS),out/demo/shards) --out $(or $(AUDIT_OUT),out/demo/audit)

@@ -1,6 +1,8 @@
-"""`make demo`: the embedded default end to end.
+"""``make demo``: the embedded default end to end.
 
-Until the pair pipeline lands this wraps the embedded test mesh (a capsule figure) and says so.
+Builds ``manifests/demo.toml`` (procedural characters and clips the project generates itself)
+into ``out/demo/shards``, validates it, writes the alpha-wrap audit to ``out/demo/audit``, and
+prints where everything is and how big it is.
 """
 
 from __future__ import annotations
@@ -8,23 +10,31 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import numpy as np
+from .cli import main as cli
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def main(out: str = "out/demo") -> int:
-    import trimesh
+def _size(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
-    from .wrap import capsule_figure, wrap_mesh
 
+def main(out: str = "out/demo", jobs: str = "2") -> int:
     out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    v, f = capsule_figure()
-    res = wrap_mesh(v, f)
-    path = out_dir / "capsule_figure_wrap.ply"
-    trimesh.Trimesh(res.vertices, res.faces, process=False).export(path)
-    print("demo: the shard pipeline is not built yet; wrapped the embedded capsule figure instead")
-    print(f"demo: {len(f)} faces in, {len(res.faces)} faces out, {res.seconds:.3f} s -> {path}")
-    return 0
+    shards = out_dir / "shards"
+    manifest = str(ROOT / "manifests" / "demo.toml")
+    rc = cli(["build", manifest, "--out", str(shards), "--jobs", jobs])
+    if rc not in (0, 3):
+        return rc
+    if cli(["validate", str(shards)]) != 0:
+        print("demo: validation failed", file=sys.stderr)
+        return 1
+    audit_rc = cli(["audit", str(shards), "--out", str(out_dir / "audit")])
+    n = sum(1 for _ in shards.rglob("shard-*.parquet"))
+    print(f"demo: {n} shards, {_size(shards) / 2**20:.1f} MiB, validated -> {shards}")
+    if audit_rc == 0:
+        print(f"demo: audit report -> {out_dir / 'audit' / 'report.html'}")
+    return rc if audit_rc == 0 else audit_rc
 
 
 if __name__ == "__main__":

@@ -1,0 +1,73 @@
+"""Progress bar (tqdm, over pairs, with rate and ETA), per-shard log lines, the final summary."""
+
+from __future__ import annotations
+
+import sys
+import threading
+from collections import Counter
+from pathlib import Path
+
+
+class Progress:
+    """Counts finished shards' pairs plus the pairs in flight (read from the shard journals)."""
+
+    def __init__(self, total: int, work_dir: Path, quiet: bool):
+        self.work_dir, self.quiet, self.done = work_dir, quiet, 0
+        self.bar = None
+        if not quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="pair", dynamic_ncols=True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+        if self.bar is not None:
+            self._thread.start()
+
+    def _in_flight(self) -> int:
+        n = 0
+        for j in self.work_dir.glob("*.journal"):
+            try:
+                n += sum(1 for line in j.read_text().splitlines() if line.startswith("pair "))
+            except OSError:
+                pass
+        return n
+
+    def _poll(self) -> None:
+        while not self._stop.wait(0.5):
+            self.bar.n = self.done + self._in_flight()
+            self.bar.refresh()
+
+    def shard_done(self, r) -> None:
+        self.done += r.rows + len(r.failures)
+        if not self.quiet:
+            state = "complete, skipped" if r.skipped else f"{r.bytes / 2**20:.1f} MiB"
+            msg = f"shard {r.name}: {r.rows} pairs, {len(r.failures)} failed ({state})"
+            (self.bar.write(msg) if self.bar is not None else print(msg, file=sys.stderr))
+        if self.bar is not None:
+            self.bar.n = self.done
+            self.bar.refresh()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self.bar is not None:
+            self._thread.join()
+            self.bar.close()
+
+
+def summary_table(results, plan) -> str:
+    built = sum(r.rows for r in results)
+    fails = Counter(f["stage"] for r in results for f in r.failures)
+    secs: Counter = Counter()
+    for r in results:
+        secs.update(r.seconds)
+    fresh = sum(r.rows for r in results if not r.skipped) or 1
+    lines = ["", "build summary", f"  pairs built      {built}", f"  pairs failed     {sum(fails.values())}"]
+    for stage, n in sorted(fails.items()):
+        lines.append(f"    {stage:<14} {n}")
+    lines.append(f"  bytes written    {sum(r.bytes for r in results) / 2**20:.1f} MiB in {len(results)} shards "
+                 f"({sum(r.skipped for r in results)} already complete)")
+    if secs:
+        lines.append("  seconds per pair by stage (pairs built this run)")
+        for stage, s in sorted(secs.items(), key=lambda kv: -kv[1]):
+            lines.append(f"    {stage:<14} {s / fresh:.3f}")
+    return "\n".join(lines)

@@ -1,0 +1,259 @@
+"""One source and its targets -> pair records: the stages of pair synthesis in order.
+
+Stages (paper sections 3.2, 3.4, 3.5; supplement A.2, B.1), each a pure function elsewhere:
+
+1. skin source and target poses (``geometry/skinning.py``, LBS or DQS); the target stays clean;
+2. one similarity ``N`` per pair (``geometry/normalize.py``): hips frame of the source pose,
+   then centre and scale so source and target fit in ``[-extent, extent]^3``;
+3. alpha-wrap the posed source (``wrap.py``), unless ``wrap = false`` (the clean ablation);
+4. sample points + unit face normals on the wrapped source and on the clean target
+   (``geometry/sampling.py``);
+5. skin weights of each source point from its exact closest point on the posed clean source
+   (``geometry/correspond.py``); ``source_bone`` = joint of largest blended weight;
+6. exact FPS anchors on the source points, start index from the source's seed (``geometry/fps.py``);
+7. bones (head, tail) and cylinder projections (``geometry/cylinders.py``);
+8. bone-wise rigid motion source -> target, applied to projections and bones;
+9. ``target_anchors``: each anchor's closest point on the posed source (same triangle, same
+   barycentric coordinates) carried to the target pose by the same skinning, plus the
+   anchor's offset from that point rotated with the triangle;
+10. completion anchors: FPS continuation over the clean target points seeded with the
+    target anchors; ``completion_dist`` their distance at selection.
+
+Everything up to stage 9 runs in the asset's world coordinates; the per-pair ``N`` is applied at
+the end (``to_asset = inv(N)``). The source work (stages 3-7) is done once per source and reused
+for all its targets.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import constants
+from .assets.character import Character
+from .assets.motion import Pose
+from .geometry import correspond, cylinders, fps, normalize, sampling, skinning
+from .geometry.transforms import apply
+from .record import PairRecord
+from .wrap import wrap_mesh
+
+
+@dataclass(slots=True, frozen=True)
+class PairParams:
+    """Counts and geometric parameters of pair synthesis (manifest ``[geometry]`` + skinning)."""
+
+    n_points: int = constants.N_POINTS
+    n_anchors: int = constants.N_ANCHORS
+    n_completion: int = constants.N_COMPLETION
+    alpha: float = constants.WRAP_ALPHA
+    offset: float = constants.WRAP_OFFSET
+    wrap: bool = True
+    radius_ratio: float = constants.CYLINDER_RADIUS_RATIO
+    extent: float = constants.EXTENT
+    skinning: str = "lbs"
+
+    @classmethod
+    def from_manifest(cls, geometry: dict, skinning: str) -> "PairParams":
+        keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "radius_ratio", "extent")
+        return cls(**{k: geometry[k] for k in keys}, skinning=skinning)
+
+
+@dataclass(slots=True)
+class StageTimer:
+    """Seconds per stage, and the stage running now (so a failure can name its stage)."""
+
+    seconds: dict = field(default_factory=dict)
+    current: str = ""
+
+    @contextmanager
+    def __call__(self, stage: str):
+        self.current = stage
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+
+
+class Skinner:
+    """Poses one character with one skinning method (LBS operator built once per mesh)."""
+
+    def __init__(self, character: Character, method: str):
+        if method not in ("lbs", "dqs"):
+            raise ValueError(f"skinning must be 'lbs' or 'dqs', got {method!r}")
+        self.character, self.method = character, method
+        c = character
+        self._lbs = skinning.LinearBlendSkinner(c.vertices, c.skin_joints, c.skin_weights, c.n_joints) \
+            if method == "lbs" else None
+
+    def globals(self, pose: Pose) -> np.ndarray:
+        """(p, k, 4, 4) joint world transforms of the poses (deltas on the bind pose)."""
+        return skinning.character_pose_globals(self.character, pose, rest="bind")
+
+    def vertices(self, globals_: np.ndarray) -> np.ndarray:
+        """globals_ (p, k, 4, 4) -> posed vertices (p, v, 3) float64."""
+        mats = skinning.skin_matrices(globals_, self.character.inverse_bind)
+        if self._lbs is not None:
+            return np.asarray(self._lbs(mats))
+        c = self.character
+        return np.asarray(skinning.dqs(c.vertices, c.skin_joints, c.skin_weights, mats))
+
+
+@dataclass(slots=True, eq=False)
+class Source:
+    """Stages 3-7 of one (character, source pose), in asset coordinates.
+
+    globals (k, 4, 4); vertices (v, 3) posed clean source; wrap_vertices/wrap_faces the wrap
+    (the clean mesh itself when wrap is off); points, normals (n, 3) samples on the wrap;
+    face_idx (n,), bary (n, 3) their closest points on the clean source; bone (n,) int32;
+    anchor_idx (a,) int32; bones (k, 6); radius (k,); proj (n, 3).
+    """
+
+    globals: np.ndarray
+    vertices: np.ndarray
+    wrap_vertices: np.ndarray
+    wrap_faces: np.ndarray
+    wrap_seconds: float
+    points: np.ndarray
+    normals: np.ndarray
+    face_idx: np.ndarray
+    bary: np.ndarray
+    bone: np.ndarray
+    anchor_idx: np.ndarray
+    bones: np.ndarray
+    radius: np.ndarray
+    proj: np.ndarray
+
+
+def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random.Generator,
+                timer: StageTimer | None = None) -> Source:
+    """Stages 1 (source side) and 3-7. ``pose`` holds one pose."""
+    timer = timer or StageTimer()
+    c = skinner.character
+    with timer("skin"):
+        g = skinner.globals(pose)[0]  # (k, 4, 4)
+        verts = skinner.vertices(g[None])[0]  # (v, 3)
+    with timer("wrap"):
+        if params.wrap:
+            w = wrap_mesh(verts, c.faces, params.alpha, params.offset)
+            wv, wf, secs = w.vertices, w.faces, w.seconds
+        else:
+            wv, wf, secs = verts, c.faces, 0.0
+    with timer("sample"):
+        pts, nrm, _, _ = sampling.sample_surface(wv, wf, params.n_points, rng)
+    with timer("correspond"):
+        query = correspond.MeshQuery(verts, c.faces)
+        _, face_idx, bary, _ = query.closest(pts)
+        bone = correspond.dominant_joint(c.skin_joints, c.skin_weights, c.faces, face_idx, bary, c.n_joints)
+    with timer("fps"):
+        start = int(rng.integers(params.n_points))
+        anchor_idx = fps.farthest_point_sampling(pts, params.n_anchors, start).astype(np.int32)
+    with timer("cylinders"):
+        bones = cylinders.bones(g, c.parents, c.bind_global)
+        radius = cylinders.bone_radius(bones, params.radius_ratio)
+        proj = cylinders.project_to_cylinders(pts, bones, radius, bone, g[:, :3, :3])
+    return Source(g, verts, wv, np.asarray(wf), secs, pts, nrm, face_idx, bary, bone, anchor_idx,
+                  bones, radius, proj)
+
+
+def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
+    """Rotation taking each source triangle to its target triangle (Kabsch on the corners and
+    the unit normal). src_tri, tgt_tri : (m, 3, 3) -> (m, 3, 3)."""
+    def frame_points(tri):
+        c = tri - tri.mean(axis=1, keepdims=True)  # (m, 3, 3) centred corners
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        n = n / np.where(length == 0, 1.0, length) * np.sqrt(length)  # normal, edge-length units
+        return np.concatenate([c, n[:, None]], axis=1)  # (m, 4, 3)
+
+    a, b = frame_points(src_tri), frame_points(tgt_tri)
+    h = np.einsum("mpi,mpj->mij", a, b)  # (m, 3, 3)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
+    vt[:, 2] *= d[:, None]
+    return np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)
+
+
+def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng: np.random.Generator,
+              ids: dict, timer: StageTimer | None = None) -> PairRecord:
+    """Stages 1 (target side), 2, 4 (target), 8-10 for one target ``pose`` of ``src``.
+
+    ids : the record's identity fields (pair_id, split, character, source_motion, source_frame,
+    target_motion, target_frame).
+    """
+    timer = timer or StageTimer()
+    c = skinner.character
+    with timer("skin"):
+        g_t = skinner.globals(pose)[0]
+        verts_t = skinner.vertices(g_t[None])[0]
+    with timer("sample"):
+        tpts, tnrm, _, _ = sampling.sample_surface(verts_t, c.faces, params.n_points, rng)
+    with timer("target"):
+        return _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids)
+
+
+def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairRecord:
+    """Stages 8-10 and the normalization for one target (see ``make_pair``)."""
+    c = skinner.character
+
+    rigid = cylinders.bone_rigid(src.globals, g_t)  # (k, 4, 4) asset frame
+    proj_t = apply(rigid[src.bone], src.proj)  # (n, 3)
+    bones_t = cylinders.transform_bones(rigid, src.bones)  # (k, 6)
+
+    # stage 9: anchors carried by the skinning through their closest source triangle
+    a_idx = src.anchor_idx
+    fa, ba = src.face_idx[a_idx], src.bary[a_idx]
+    tri_s = src.vertices[c.faces[fa]]  # (a, 3, 3)
+    tri_t = verts_t[c.faces[fa]]
+    on_s = np.einsum("ac,aci->ai", ba, tri_s)
+    on_t = np.einsum("ac,aci->ai", ba, tri_t)
+    rot = _triangle_rotations(tri_s, tri_t)
+    anchors_t = on_t + np.einsum("aij,aj->ai", rot, src.points[a_idx] - on_s)
+
+    # stage 2: one similarity for the pair; everything stored is in its frame
+    frame = normalize.canonical_frame(src.globals[:, :3, 3], c.joint_names)
+    n_mat = normalize.normalization(frame, [src.wrap_vertices, src.vertices, verts_t, src.proj, proj_t,
+                                            src.bones.reshape(-1, 3), bones_t.reshape(-1, 3)],
+                                    params.extent)
+    scale = float(np.cbrt(np.linalg.det(n_mat[:3, :3])))
+    rot_n = n_mat[:3, :3] / scale
+
+    def pts6(p, nrm):
+        return np.concatenate([apply(n_mat, p), nrm @ rot_n.T], axis=1).astype(np.float32)
+
+    source_points = pts6(src.points, src.normals)
+    target_points = pts6(tpts, tnrm)
+    anchors_n = apply(n_mat, anchors_t)
+    comp_idx, comp_dist = fps.fps_continue(target_points[:, :3].astype(np.float64), anchors_n,
+                                           params.n_completion)
+    n_inv = normalize.similarity_inverse(n_mat)
+    rigid_n = n_mat @ rigid @ n_inv  # (k, 4, 4) still rigid: N is a similarity
+
+    def bones_n(b):
+        return apply(n_mat, b.reshape(-1, 3)).reshape(-1, 6).astype(np.float32)
+
+    return PairRecord(
+        **ids,
+        skinning=params.skinning,
+        source_points=source_points,
+        source_bone=src.bone.astype(np.int32),
+        anchor_idx=a_idx,
+        source_proj=apply(n_mat, src.proj).astype(np.float32),
+        target_proj=apply(n_mat, proj_t).astype(np.float32),
+        target_anchors=anchors_n.astype(np.float32),
+        target_points=target_points,
+        completion_anchors=target_points[comp_idx, :3].copy(),
+        completion_dist=np.asarray(comp_dist, dtype=np.float32),
+        bone_names=list(c.joint_names),
+        bone_parents=np.asarray(c.parents, dtype=np.int32),
+        source_bones=bones_n(src.bones),
+        target_bones=bones_n(bones_t),
+        bone_radius=(src.radius * scale).astype(np.float32),
+        bone_rigid=rigid_n.astype(np.float32),
+        to_asset=n_inv,
+        wrap_faces=int(len(src.wrap_faces)) if params.wrap else 0,
+        wrap_seconds=float(src.wrap_seconds),
+    )
