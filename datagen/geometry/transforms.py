@@ -53,24 +53,24 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     m = np.asarray(m, dtype=np.float64)
     shape = m.shape[:-2]
     m = m.reshape(-1, 3, 3)
-    tr = np.trace(m, axis1=1, axis2=2)
-    diag = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)  # (b, 4)
-    pick = np.argmax(diag, axis=1)
-    q = np.empty((len(m), 4))
-    # case 0: trace largest
-    s = np.sqrt(np.maximum(1.0 + tr, 0.0)) * 2  # 4w
-    q0 = np.stack([0.25 * s, (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s,
-                   (m[:, 1, 0] - m[:, 0, 1]) / s], axis=1)
-    s = np.sqrt(np.maximum(1.0 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], 0.0)) * 2  # 4x
-    q1 = np.stack([(m[:, 2, 1] - m[:, 1, 2]) / s, 0.25 * s, (m[:, 0, 1] + m[:, 1, 0]) / s,
-                   (m[:, 0, 2] + m[:, 2, 0]) / s], axis=1)
-    s = np.sqrt(np.maximum(1.0 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2], 0.0)) * 2  # 4y
-    q2 = np.stack([(m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 0, 1] + m[:, 1, 0]) / s, 0.25 * s,
-                   (m[:, 1, 2] + m[:, 2, 1]) / s], axis=1)
-    s = np.sqrt(np.maximum(1.0 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1], 0.0)) * 2  # 4z
-    q3 = np.stack([(m[:, 1, 0] - m[:, 0, 1]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s,
-                   (m[:, 1, 2] + m[:, 2, 1]) / s, 0.25 * s], axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # unpicked cases may divide by 0
+        tr = np.trace(m, axis1=1, axis2=2)
+        diag = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)  # (b, 4)
+        pick = np.argmax(diag, axis=1)
+        q = np.empty((len(m), 4))
+        # case 0: trace largest
+        s = np.sqrt(np.maximum(1.0 + tr, 0.0)) * 2  # 4w
+        q0 = np.stack([0.25 * s, (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s,
+                       (m[:, 1, 0] - m[:, 0, 1]) / s], axis=1)
+        s = np.sqrt(np.maximum(1.0 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], 0.0)) * 2  # 4x
+        q1 = np.stack([(m[:, 2, 1] - m[:, 1, 2]) / s, 0.25 * s, (m[:, 0, 1] + m[:, 1, 0]) / s,
+                       (m[:, 0, 2] + m[:, 2, 0]) / s], axis=1)
+        s = np.sqrt(np.maximum(1.0 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2], 0.0)) * 2  # 4y
+        q2 = np.stack([(m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 0, 1] + m[:, 1, 0]) / s, 0.25 * s,
+                       (m[:, 1, 2] + m[:, 2, 1]) / s], axis=1)
+        s = np.sqrt(np.maximum(1.0 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1], 0.0)) * 2  # 4z
+        q3 = np.stack([(m[:, 1, 0] - m[:, 0, 1]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s,
+                       (m[:, 1, 2] + m[:, 2, 1]) / s, 0.25 * s], axis=1)
         for i, qi in enumerate((q0, q1, q2, q3)):
             q[pick == i] = qi[pick == i]
     q = quat_normalize(q)

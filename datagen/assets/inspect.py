@@ -1,0 +1,133 @@
+"""``datagen inspect PATH [--json]``: describe a character or motion file.
+
+Characters (.glb, .gltf, .fbx): vertex / face / joint counts, naming convention, weight
+statistics, bind vs scene-graph rest difference, units. Motions (.bvh): joints (End Sites
+excluded), frames, frame time, rotation orders. ``--json`` prints exactly one JSON object with
+``kind`` = "character" or "motion". A bad file raises an ``AssetError`` (the CLI prints one line).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import AssetFormatError, DatagenError, UnsupportedAssetError
+from .loader import CHARACTER_EXTENSIONS, load_character
+
+
+def describe_character(path: str) -> dict:
+    """Summary dict of a character file (what ``inspect --json`` prints)."""
+    c = load_character(path)
+    sums = c.skin_weights.sum(axis=1)  # (v,)
+    used = np.unique(c.skin_joints[c.skin_weights > 0])
+    return {
+        "kind": "character",
+        "path": os.fspath(path),
+        "name": c.name,
+        "sha256": c.sha256,
+        "vertices": int(len(c.vertices)),
+        "faces": int(len(c.faces)),
+        "joints": int(c.n_joints),
+        "joint_names": list(c.joint_names),
+        "roots": int((c.parents < 0).sum()),
+        "naming": c.report.get("naming", "other"),
+        "influences": int(c.skin_weights.shape[1]),
+        "weighted_joints": int(len(used)),
+        "weight_sum_range": [float(sums.min()), float(sums.max())],
+        "bind_vs_scene_rest": float(c.report.get("bind_vs_scene_rest", 0.0)),
+        "bbox_min": c.vertices.min(axis=0).tolist(),
+        "bbox_max": c.vertices.max(axis=0).tolist(),
+        "unit_meters": float(c.unit_meters),
+        "up_axis": c.up_axis,
+        "report": c.report,
+    }
+
+
+def _rotation_order(channels: tuple[str, ...]) -> str:
+    return "".join(ch[0].upper() for ch in channels if ch.lower().endswith("rotation"))
+
+
+def describe_motion(path: str) -> dict:
+    """Summary dict of a BVH clip (needs ``datagen.assets.bvh.read_bvh``)."""
+    try:
+        from .bvh import read_bvh  # written alongside; imported lazily
+    except ImportError as e:
+        raise UnsupportedAssetError(path, f"the BVH reader is not available ({e})") from None
+
+    m = read_bvh(path)
+    orders = Counter(_rotation_order(tuple(ch)) for ch in m.channels)
+    return {
+        "kind": "motion",
+        "path": os.fspath(path),
+        "name": m.name,
+        "sha256": m.sha256,
+        "joints": int(m.n_joints),
+        "joint_names": list(m.joint_names),
+        "end_sites": int(len(m.end_sites)),
+        "frames": int(m.n_frames),
+        "frame_time": float(m.frame_time),
+        "fps": float(1.0 / m.frame_time) if m.frame_time > 0 else None,
+        "duration_s": float(m.n_frames * m.frame_time),
+        "channel_orders": dict(orders),
+        "root_channels": list(m.channels[0]) if m.channels else [],
+    }
+
+
+def describe(path: str) -> dict:
+    """Dispatch on the extension; unexpected failures on a bad file become ``AssetFormatError``."""
+    ext = Path(path).suffix.lower()
+    if ext not in CHARACTER_EXTENSIONS + (".bvh",):
+        raise UnsupportedAssetError(path, f"cannot inspect {ext or 'extension-less'} files; expected "
+                                          f"{', '.join(CHARACTER_EXTENSIONS + ('.bvh',))}")
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        return describe_motion(path) if ext == ".bvh" else describe_character(path)
+    except (DatagenError, OSError):
+        raise
+    except Exception as e:  # a malformed file must not show a traceback
+        raise AssetFormatError(path, f"could not read the file ({type(e).__name__}: {e})") from e
+
+
+def _text(d: dict) -> str:
+    if d["kind"] == "motion":
+        orders = ", ".join(f"{o} x{n}" for o, n in d["channel_orders"].items())
+        return (f"{d['path']}: motion, {d['joints']} joints (+{d['end_sites']} End Sites), {d['frames']} frames, "
+                f"frame time {d['frame_time']:g} s ({d['fps'] or 0:.4g} fps), rotation orders: {orders}")
+    r = d["report"]
+    lines = [
+        f"{d['path']}: character ({r.get('format', '?')}), {d['vertices']} vertices, {d['faces']} triangles, "
+        f"{d['joints']} joints ({d['weighted_joints']} weighted, {d['roots']} roots), naming: {d['naming']}",
+        f"  skins: {r.get('skins')}, rigid meshes: {r.get('rigid_meshes', 0)}, influences/vertex: {d['influences']}, "
+        f"raw weight sums [{r.get('weights_weight_sum_min', 0):.4g}, {r.get('weights_weight_sum_max', 0):.4g}]",
+        f"  weight fixes: {r.get('weights_rows_off_1pct', 0)} rows off by > 1 %, "
+        f"{r.get('weights_rows_zero_filled', 0)} zero rows filled, {r.get('weights_rows_truncated', 0)} rows truncated",
+        f"  bind vs scene-graph rest: {d['bind_vs_scene_rest']:.3g} (0 = the rest is the bind pose)",
+        f"  units: {d['unit_meters']:g} m per unit, up {d['up_axis']}, bbox {np.round(d['bbox_min'], 4).tolist()} .. "
+        f"{np.round(d['bbox_max'], 4).tolist()}",
+    ]
+    return "\n".join(lines)
+
+
+def _jsonable(x):
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serializable: {type(x).__name__}")
+
+
+def cmd_inspect(args) -> int:
+    """CLI handler: ``args.path``, ``args.json``. Prints one JSON object with ``--json``."""
+    d = describe(args.path)
+    if args.json:
+        print(json.dumps(d, default=_jsonable))
+    else:
+        print(_text(d))
+    return 0

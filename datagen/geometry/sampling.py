@@ -1,0 +1,87 @@
+"""Area-uniform surface sampling with face normals (pair synthesis, stage 4).
+
+The face is chosen by inverse-CDF lookup on the **float64** cumulative face areas: in float32
+the running sum of ~50k areas loses the small faces' share (their slots round to nothing), so
+small triangles are under-sampled. The point inside the face uses the folded unit square
+(``u + v > 1 -> 1 - u, 1 - v``), which is uniform on the triangle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["face_areas_normals", "sample_surface"]
+
+
+def face_areas_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Areas and unit normals of triangles.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float
+    faces : (f, 3) int, counter-clockwise seen from outside for outward normals.
+
+    Returns
+    -------
+    areas : (f,) float64
+    normals : (f, 3) float64, unit; ``(0, 0, 0)`` for zero-area faces.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (f, 3)
+    twice = np.linalg.norm(cross, axis=1)  # (f,)
+    normals = np.zeros_like(cross)
+    ok = twice > 0
+    normals[ok] = cross[ok] / twice[ok, None]
+    return 0.5 * twice, normals
+
+
+def sample_surface(
+    vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample ``n`` points uniformly by area on a triangle mesh.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float
+    faces : (f, 3) int
+    n : int, number of samples (>= 0)
+    rng : np.random.Generator, the only source of randomness (same state -> same bytes).
+
+    Returns
+    -------
+    points : (n, 3) float64, ``bary @ corners`` of the chosen face.
+    normals : (n, 3) float64, unit face normals (right-hand rule on the face's vertex order).
+    face_idx : (n,) int64, chosen face of each point; zero-area faces are never chosen.
+    bary : (n, 3) float64, barycentric coordinates in the face's vertex order, >= 0, sum 1.
+
+    Raises
+    ------
+    ValueError
+      When ``n`` is negative, the arrays have the wrong shape, or the mesh has no area.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"expected vertices (v, 3) and faces (f, 3), got {v.shape} and {f.shape}")
+    areas, face_normals = face_areas_normals(v, f)
+    cum = np.cumsum(areas)  # (f,) float64
+    total = cum[-1] if len(cum) else 0.0
+    if not total > 0:
+        raise ValueError(f"mesh has no area to sample (total area {total}, {len(f)} faces)")
+    r = rng.random(n) * total  # (n,) in [0, total)
+    face_idx = np.searchsorted(cum, r, side="right")  # first face whose cum > r: skips zero areas
+    np.minimum(face_idx, len(f) - 1, out=face_idx)  # r == total cannot happen; guard rounding
+    uv = rng.random((n, 2))  # (n, 2)
+    fold = uv.sum(axis=1) > 1.0
+    uv[fold] = 1.0 - uv[fold]
+    bary = np.empty((n, 3))
+    bary[:, 1:] = uv
+    bary[:, 0] = 1.0 - uv[:, 0] - uv[:, 1]
+    corners = v[f[face_idx]]  # (n, 3 corners, 3)
+    points = np.einsum("nc,ncd->nd", bary, corners)  # (n, 3)
+    return points, face_normals[face_idx], face_idx.astype(np.int64), bary

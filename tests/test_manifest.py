@@ -1,0 +1,97 @@
+"""Manifest validation (unknown keys and bad values name the key), deterministic pair enumeration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datagen.errors import ConfigError
+from datagen.manifest import derive_rng, load_manifest, make_plan
+
+BASE = """
+[characters]
+procedural = { count = 2, seed = 3 }
+[motions]
+procedural = true
+"""
+
+
+def write(tmp_path, text, name="m.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("extra, match", [
+    ("[bogus]\nx = 1\n", r"unknown section\(s\) \['bogus'\]"),
+    ("[pairs]\ntarget_per_source = 4\n", r"unknown key pairs.target_per_source; allowed: .*targets_per_source"),
+    ("[pairs]\nskinning = \"lbx\"\n", r"pairs.skinning must be one of \('lbs', 'dqs'\), got 'lbx'"),
+    ("[pairs]\nfinger_prob = 1.5\n", r"pairs.finger_prob must be in \[0, 1\], got 1.5"),
+    ("[pairs]\ntargets_per_source = \"4\"\n", r"pairs.targets_per_source must be int, got '4'"),
+    ("[geometry]\nn_points = 0\n", r"geometry.n_points must be > 0, got 0"),
+    ("[geometry]\nn_anchors = 100000\n", r"geometry.n_anchors \(100000\) and n_completion .* must not exceed n_points"),
+    ("[geometry]\npoint_dtype = \"float64\"\n", r"geometry.point_dtype must be one of"),
+    ("[geometry]\nwrap = 1\n", r"geometry.wrap must be bool, got 1"),
+    ("[splits.test]\ncharacters = { middle = 2 }\n", r"splits.test.characters must be \"rest\""),
+    ("[pairs]\nsource_frames = { mode = \"every\" }\n", r"pairs.source_frames.mode must be one of"),
+])
+def test_bad_manifest_names_key(tmp_path, extra, match):
+    with pytest.raises(ConfigError, match=match):
+        load_manifest(write(tmp_path, BASE + extra))
+
+
+def test_missing_inputs_and_bad_toml(tmp_path):
+    with pytest.raises(ConfigError, match=r"\[characters\] needs globs or procedural"):
+        load_manifest(write(tmp_path, "[motions]\nprocedural = true\n"))
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_manifest(write(tmp_path, "[pairs\n"))
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_manifest(tmp_path / "nope.toml")
+
+
+def test_derive_rng_depends_only_on_identity():
+    a = derive_rng(7, "pair", "x|y").random(4)
+    b = derive_rng(7, "pair", "x|y").random(4)
+    c = derive_rng(7, "pair", "x|z").random(4)
+    d = derive_rng(8, "pair", "x|y").random(4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c) and not np.allclose(a, d)
+
+
+def test_shipped_manifests_validate():
+    from pathlib import Path
+
+    for p in sorted((Path(__file__).resolve().parents[1] / "manifests").glob("*.toml")):
+        load_manifest(p)
+
+
+def test_plan_is_deterministic_and_splits_disjoint(tmp_path, monkeypatch):
+    monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
+    text = BASE + """
+[splits.test]
+characters = { last = 1 }
+motions = { last = 1 }
+[splits.train]
+characters = "rest"
+motions = "rest"
+[pairs]
+targets_per_source = 3
+source_frames = { mode = "random", count = 2 }
+[shards]
+pairs_per_shard = 5
+"""
+    p = write(tmp_path, text)
+    a, b = make_plan(load_manifest(p)), make_plan(load_manifest(p))
+    assert [s.name for s in a.shards] == [s.name for s in b.shards]
+    assert [x.pair_id for x in a.pairs()] == [x.pair_id for x in b.pairs()]
+    ids = [x.pair_id for x in a.pairs()]
+    assert len(ids) == len(set(ids)), "pair ids must be unique"
+    train_chars = {x.character for x in a.pairs() if x.split == "train"}
+    test_chars = {x.character for x in a.pairs() if x.split == "test"}
+    assert train_chars and test_chars and not train_chars & test_chars
+    test_clips = {r.motion for x in a.pairs() if x.split == "test" for r in (x.source, x.target)} - {"rest"}
+    train_clips = {r.motion for x in a.pairs() if x.split == "train" for r in (x.source, x.target)} - {"rest"}
+    assert not test_clips & train_clips
+    for sh in a.shards:  # a source is never split across shards; shards hold <= pairs_per_shard
+        assert len(sh.pair_ids) <= 5 or len(sh.sources) == 1
+    assert a.manifest_hash == b.manifest_hash
