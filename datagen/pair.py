@@ -255,5 +255,4 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
         bone_rigid=rigid_n.astype(np.float32),
         to_asset=n_inv,
         wrap_faces=int(len(src.wrap_faces)) if params.wrap else 0,
-        wrap_seconds=float(src.wrap_seconds),
     )

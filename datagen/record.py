@@ -8,6 +8,9 @@ Normals are unit vectors in the same frame. Points are stored as ``(x, y, z, nx,
 
 Sizes: ``n`` surface points (32768), ``a`` anchors (4096), ``c`` completion anchors (512),
 ``k`` joints (the character's skeleton).
+
+Shards are byte-deterministic, so nothing measured at run time is stored: wrap seconds are
+reported in the build summary and by the audit, not in the record.
 """
 
 from __future__ import annotations
@@ -57,7 +60,6 @@ FIELDS: dict[str, FieldSpec] = {
     "bone_rigid": FieldSpec("joint", "float32", ("k", 4, 4), "rigid motion per bone, source -> target, normalized frame"),
     "to_asset": FieldSpec("array", "float64", (4, 4), "normalized frame -> asset world coordinates (source pose)"),
     "wrap_faces": FieldSpec("int", "int32", (), "face count of the alpha wrap (0 when wrap is off)"),
-    "wrap_seconds": FieldSpec("float", "float64", (), "seconds spent in the alpha wrap of this pair's source"),
 }
 
 
@@ -90,7 +92,6 @@ class PairRecord:
     bone_rigid: np.ndarray
     to_asset: np.ndarray
     wrap_faces: int
-    wrap_seconds: float
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -19,6 +19,7 @@ manifest hash, project version, CGAL version, point dtype and the n/a/c sizes.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -149,7 +150,15 @@ def schema_metadata(schema: pa.Schema) -> dict:
 def metadata_shape(field: pa.Field) -> tuple[int, ...] | None:
     """Per-row shape recorded in a field's metadata (-1 = joints), None for scalar fields."""
     raw = (field.metadata or {}).get(b"shape")
-    return None if raw is None else tuple(int(s) for s in json.loads(raw))
+    return None if raw is None else _parse_shape(raw)
+
+
+@functools.lru_cache(maxsize=256)
+def _parse_shape(raw: bytes) -> tuple[int, ...]:
+    shape = json.loads(raw)
+    if not isinstance(shape, list) or not all(isinstance(s, int) and (s > 0 or s == -1) for s in shape):
+        raise ValueError(f"field metadata shape {raw!r}: expected a JSON list of positive ints (or -1)")
+    return tuple(shape)
 
 
 # --- records -> table ---------------------------------------------------------------------
@@ -237,7 +246,8 @@ def column_to_numpy(column: pa.Array | pa.ChunkedArray, field: pa.Field):
     typ = field.type
     if pa.types.is_fixed_size_list(typ):
         shape = metadata_shape(field) or (typ.list_size,)
-        flat = column.flatten().to_numpy(zero_copy_only=False)  # (rows * prod(shape),)
+        values = column.values if column.offset == 0 else column.flatten()  # flatten() honours slices
+        flat = values.to_numpy(zero_copy_only=False)[: len(column) * typ.list_size]  # (rows * prod(shape),)
         return flat.reshape(len(column), *shape)
     if pa.types.is_list(typ):
         per = tuple(s for s in (metadata_shape(field) or (-1,))[1:])

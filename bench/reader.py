@@ -1,0 +1,175 @@
+"""Reader throughput: PairDataset (0 and 2 DataLoader workers) vs pyarrow.parquet.read_table of the
+same columns, bytes per pair (float32 / float16 point storage), and the row-group size trade-off.
+
+Synthetic full-size pairs (32768 points, 4096 anchors, 512 completion anchors, 67 joints), random
+but valid (``validate.synthetic_record``); random data compresses like real data's low bits.
+Files are freshly written, so reads come from the page cache: this measures decode + conversion.
+
+    python bench/reader.py [--rows 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench._results import write_section  # noqa: E402
+from datagen import constants  # noqa: E402
+from datagen.shards import SchemaMeta, shard_name, write_index, write_shard  # noqa: E402
+from datagen.shards.validate import synthetic_record  # noqa: E402
+
+JOINTS = 67
+ROWS_PER_SHARD = 32
+REPEATS = 5
+POINT_COLUMNS = ["source_points", "anchor_idx", "target_anchors", "target_points", "completion_anchors"]
+
+
+def build(root: Path, rows: int, point_dtype: str, row_group_rows: int) -> int:
+    """Write ``rows`` full-size pairs as shards of ROWS_PER_SHARD under root/train; returns bytes."""
+    rng = np.random.default_rng(0)
+    meta = SchemaMeta(constants.N_POINTS, constants.N_ANCHORS, constants.N_COMPLETION, point_dtype, "bench")
+    infos, done = [], 0
+    while done < rows:
+        m = min(ROWS_PER_SHARD, rows - done)
+        recs = [synthetic_record(f"c{done + i}|a:0|b:1|lbs", rng, constants.N_POINTS, constants.N_ANCHORS,
+                                 constants.N_COMPLETION, JOINTS) for i in range(m)]
+        infos.append(write_shard(recs, root / "train" / shard_name(len(infos)), meta, row_group_rows=row_group_rows))
+        done += m
+    write_index(root, {"train": infos})
+    return sum(i.bytes for i in infos)
+
+
+def best(fn) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), out
+
+
+def raw_pyarrow(root: Path, columns) -> tuple[int, int]:
+    rows = nbytes = 0
+    for p in sorted((root / "train").glob("*.parquet")):
+        t = pq.read_table(p, columns=columns)
+        rows += t.num_rows
+        nbytes += t.nbytes
+    return rows, nbytes
+
+
+def make_pass(root: Path, columns, workers: int, batch: int | None):
+    """A function doing one epoch over the dataset; with workers, persistent ones started (and
+    warmed by one epoch) here, so the timing is steady state without worker start-up."""
+    from torch.utils.data import DataLoader
+
+    from datagen.reader import PairDataset, collate
+
+    ds = PairDataset(root, split="train", columns=columns, seed=0)
+    if workers == 0 and batch is None:
+        it = ds
+    else:
+        it = DataLoader(ds, batch_size=batch, num_workers=workers, persistent_workers=workers > 0,
+                        collate_fn=collate if batch else None)
+
+    def one() -> int:
+        if batch is None:
+            return sum(1 for _ in it)
+        return sum(len(next(iter(b.values()))) for b in it)
+
+    one()
+    return one
+
+
+def measure(root: Path, cols) -> tuple[float, float, dict]:
+    """Best-of-REPEATS rows/s of raw pyarrow and of each reader variant, interleaved (fair on a busy machine)."""
+    variants = {(0, None): None, (2, None): None, (2, 8): None}
+    passes = {v: make_pass(root, cols, *v) for v in variants}
+    raw, times = [], {v: [] for v in variants}
+    rows = nbytes = 0
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        rows, nbytes = raw_pyarrow(root, cols)
+        raw.append(time.perf_counter() - t0)
+        for v, fn in passes.items():
+            t0 = time.perf_counter()
+            n = fn()
+            times[v].append(time.perf_counter() - t0)
+            assert n == rows, (v, n, rows)
+    return rows / min(raw), nbytes / rows, {v: rows / min(t) for v, t in times.items()}
+
+
+def group_read_ms(root: Path) -> float:
+    """Mean ms to decode one row group (all columns): the cost of one uncached random row access."""
+    paths = sorted((root / "train").glob("*.parquet"))
+    t0, groups = time.perf_counter(), 0
+    for p in paths:
+        pf = pq.ParquetFile(p)
+        for g in range(pf.metadata.num_row_groups):
+            pf.read_row_group(g)
+            groups += 1
+    return (time.perf_counter() - t0) / groups * 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rows", type=int, default=64)
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    lines = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        sizes = {}
+        for dtype in ("float32", "float16"):
+            t0 = time.perf_counter()
+            sizes[dtype] = build(tmp / dtype, args.rows, dtype, 8)
+            write_s = time.perf_counter() - t0
+            lines.append(f"- {dtype} points: {sizes[dtype] / args.rows / 1e6:.3f} MB per pair on disk "
+                         f"({args.rows} pairs, generate + write {write_s:.1f} s)")
+
+        rows_table = ["| storage | columns | reader | rows/s | decoded MB/s | vs pyarrow |", "|---|---|---|---|---|---|"]
+        for dtype in ("float32", "float16"):
+            root = tmp / dtype
+            for label, cols in (("all", None), ("points", POINT_COLUMNS)):
+                raw_rate, per_row, rates = measure(root, cols)
+                mb = per_row / 1e6  # decoded (stored dtype) MB per row
+                rows_table.append(f"| {dtype} | {label} | pyarrow read_table | {raw_rate:.0f} | {raw_rate * mb:.0f} | 1.00x |")
+                for (workers, batch), rate in rates.items():
+                    how = f"PairDataset, {workers} workers" + (f", batch {batch} + collate" if batch else "")
+                    rows_table.append(f"| {dtype} | {label} | {how} | {rate:.0f} | {rate * mb:.0f} | "
+                                      f"{rate / raw_rate:.2f}x |")
+                print(*rows_table[-4:], sep="\n", flush=True)
+
+        rg_table = ["| row group rows | MB per pair | read_table rows/s | ms per uncached random row (one group) |",
+                    "|---|---|---|---|"]
+        for rg in (2, 8, 32):
+            root = tmp / f"rg{rg}"
+            b = build(root, min(args.rows, 32), "float32", rg)
+            t_raw, (rows, _) = best(lambda: raw_pyarrow(root, None))
+            ms = min(group_read_ms(root) for _ in range(REPEATS))
+            rg_table.append(f"| {rg} | {b / rows / 1e6:.3f} | {rows / t_raw:.0f} | {ms:.1f} |")
+            print(rg_table[-1], flush=True)
+
+    body = "\n".join([
+        f"Synthetic full-size pairs: {constants.N_POINTS} points, {constants.N_ANCHORS} anchors, "
+        f"{constants.N_COMPLETION} completion anchors, {JOINTS} joints; zstd 1, byte-stream-split on float32/64 "
+        f"(not on float16: DuckDB cannot decode it there), row groups of 8; best of {REPEATS}; page-cached files; "
+        "torch intra-op threads 1; "
+        "workers persistent and warmed by one epoch (steady state, no start-up); raw and reader passes interleaved.",
+        "", *lines, "", *rows_table, "",
+        "Row-group size (float32, one shard; random access decodes a whole row group per row):", "", *rg_table,
+    ])
+    write_section("reader", body, "python bench/reader.py")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,291 @@
+"""The trainer-facing reader: PyTorch datasets over a shard folder (the only module that imports torch).
+
+One sample is a dict, column -> value (only the ``columns`` asked for):
+
+- "array" fields -> tensors of their documented shape and stored dtype, e.g. ``source_points``
+  (n, 6) float32, ``source_bone`` (n,) int32, ``anchor_idx`` (a,) int32, ``completion_dist`` (c,)
+  float32, ``to_asset`` (4, 4) float64. Float16 storage comes back as float32 unless
+  ``keep_float16=True``.
+- "joint" fields -> tensors with the skeleton's k first: ``bone_parents`` (k,) int32,
+  ``source_bones`` / ``target_bones`` (k, 6), ``bone_radius`` (k,), ``bone_rigid`` (k, 4, 4)
+  float32; ``bone_names`` -> list[str].
+- strings -> str; ints / floats -> 0-d tensors (int32 / float64).
+
+``collate`` stacks fixed-shape fields into a leading batch axis and keeps joint fields and
+strings as lists (k differs between characters). With DataLoader workers, batch in the workers
+(``batch_size=B, collate_fn=collate``): the batch is stacked straight into shared memory, one
+segment per field, instead of one per tensor per sample.
+
+Splitting: the work unit is one Parquet row group (``writer.ROW_GROUP_ROWS`` rows). Per epoch the
+units are permuted (``seed``, ``epoch``) and dealt round-robin to ``world_size * num_workers``
+consumers, consumer ``rank * num_workers + worker_id``: every row is read exactly once per epoch
+over all ranks and workers, deterministically. Ranks can differ by up to one row group of rows;
+a DDP loop that needs equal step counts should cap its steps (or use ``Join``).
+Within a consumer a shuffle buffer of ``buffer_size`` rows mixes rows across row groups
+(memory: ``buffer_size`` x ~2 MB at full size).
+"""
+
+from __future__ import annotations
+
+import bisect
+import os
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from torch.utils.data import Dataset, IterableDataset, default_collate, get_worker_info
+
+from .record import FIELDS
+from .shards.schema import column_to_numpy
+from .shards.writer import FAILURES_NAME, INDEX_NAME, read_index
+
+DEFAULT_BUFFER = 64  # rows held by each consumer's shuffle buffer
+
+
+# --- shard discovery ------------------------------------------------------------------------
+
+def _splits_arg(split) -> set[str] | None:
+    if split is None:
+        return None
+    return {split} if isinstance(split, str) else {str(s) for s in split}
+
+
+def discover_shards(root: str | os.PathLike, split=None) -> list[tuple[Path, str | None]]:
+    """Shards under ``root`` as (path, split), in index order (``index.json``), or, without an
+    index, every ``*.parquet`` below ``root`` in sorted order with its parent folder as split.
+
+    ``split`` : None (all), a split name, or a list of names.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such shard folder")
+    want = _splits_arg(split)
+    if (root / INDEX_NAME).is_file():
+        found = [(root / s["path"], str(s["split"])) for s in read_index(root)["shards"]]
+    else:
+        found = [(p, p.parent.name if p.parent != root else None) for p in sorted(root.rglob("*.parquet"))
+                 if p.name != FAILURES_NAME and not p.name.startswith(".")]
+    if want is not None:
+        known = {s for _, s in found}
+        missing = want - known
+        if missing:
+            raise ValueError(f"split(s) {sorted(missing)} not in {root}: expected one of {sorted(k for k in known if k)}")
+        found = [(p, s) for p, s in found if s in want]
+    return found
+
+
+class _Shards:
+    """The row groups (work units) of a shard folder and how to turn one into samples."""
+
+    def __init__(self, root, split, columns, keep_float16: bool):
+        shards = discover_shards(root, split)
+        if not shards:
+            raise ValueError(f"{root}: no shards" + ("" if split is None else f" in split {split!r}"))
+        self.paths = [str(p) for p, _ in shards]
+        self.units: list[tuple[int, int, int]] = []  # (shard index, row group, rows)
+        schema = None
+        for i, p in enumerate(self.paths):
+            md = pq.ParquetFile(p).metadata
+            if schema is None:
+                schema = md.schema.to_arrow_schema()
+            self.units += [(i, g, md.row_group(g).num_rows) for g in range(md.num_row_groups)
+                           if md.row_group(g).num_rows > 0]
+        names = schema.names
+        if columns is None:
+            columns = names
+        else:
+            columns = [columns] if isinstance(columns, str) else list(columns)
+            unknown = [c for c in columns if c not in names]
+            if unknown:
+                raise ValueError(f"unknown column(s) {unknown}: expected names from {names}")
+        self.columns = list(dict.fromkeys(columns))
+        self.fields = {c: schema.field(c) for c in self.columns}
+        self.keep_float16 = bool(keep_float16)
+        self._files: dict[int, pq.ParquetFile] = {}
+        self._pid = None
+
+    def __getstate__(self):  # open files are per process
+        state = self.__dict__.copy()
+        state["_files"], state["_pid"] = {}, None
+        return state
+
+    @property
+    def num_rows(self) -> int:
+        return sum(u[2] for u in self.units)
+
+    def read_unit(self, u: int) -> list[dict]:
+        """The samples of unit ``u`` (one row group), in file order; each owns its memory."""
+        if self._pid != os.getpid():
+            self._files, self._pid = {}, os.getpid()
+        shard, group, _ = self.units[u]
+        pf = self._files.get(shard)
+        if pf is None:
+            pf = self._files[shard] = pq.ParquetFile(self.paths[shard])
+        table = pf.read_row_group(group, columns=self.columns)
+        return self.to_samples(table)
+
+    def to_samples(self, table: pa.Table) -> list[dict]:
+        rows = table.num_rows
+        samples = [{} for _ in range(rows)]
+        for name in self.columns:
+            col = column_to_numpy(table.column(name), self.fields[name])
+            for r in range(rows):
+                v = col[r]
+                if isinstance(v, (np.ndarray, np.generic)):
+                    # one copy per row: the tensor owns writable memory (not the row group's read-only
+                    # Arrow buffer, and not a view that would keep the whole group alive in the buffer)
+                    v = np.asarray(v)
+                    dtype = np.float32 if v.dtype == np.float16 and not self.keep_float16 else v.dtype
+                    v = torch.from_numpy(np.array(v, dtype=dtype))
+                samples[r][name] = v
+        return samples
+
+
+def _rank_world(rank: int | None, world_size: int | None) -> tuple[int, int]:
+    if rank is None or world_size is None:
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            r, w = torch.distributed.get_rank(), torch.distributed.get_world_size()
+        else:
+            r, w = int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+        rank = r if rank is None else rank
+        world_size = w if world_size is None else world_size
+    if not (isinstance(world_size, int) and world_size >= 1 and isinstance(rank, int) and 0 <= rank < world_size):
+        raise ValueError(f"rank={rank!r}, world_size={world_size!r}: expected 0 <= rank < world_size")
+    return rank, world_size
+
+
+# --- datasets -------------------------------------------------------------------------------
+
+class PairDataset(IterableDataset):
+    """Streaming dataset over a shard folder; see the module docstring for samples and splitting.
+
+    Parameters
+    ----------
+    root : shard folder (with ``index.json``, or any folder of shards)
+    split : None (all splits), a split name, or a list of names
+    columns : None (all) or the column names to read (only those are decoded)
+    shuffle : permute row groups per epoch and mix rows through a ``buffer_size``-row buffer
+    seed : with the epoch, fixes every permutation (reproducible; differs between epochs)
+    rank, world_size : distributed position; None reads torch.distributed (if initialized) or
+      RANK / WORLD_SIZE, else 0 / 1. Resolved here, in the constructing process.
+    keep_float16 : return float16-stored arrays as float16 instead of float32
+
+    Call ``set_epoch(e)`` before each epoch (with ``persistent_workers=False``, the default, so
+    that workers see it).
+    """
+
+    def __init__(self, root, split=None, columns=None, shuffle: bool = True, seed: int = 0,
+                 buffer_size: int = DEFAULT_BUFFER, rank: int | None = None, world_size: int | None = None,
+                 keep_float16: bool = False):
+        super().__init__()
+        if not isinstance(buffer_size, int) or buffer_size < 1:
+            raise ValueError(f"buffer_size={buffer_size!r}: expected a positive integer")
+        self._shards = _Shards(root, split, columns, keep_float16)
+        self.shuffle, self.seed, self.buffer_size = bool(shuffle), int(seed), buffer_size
+        self.rank, self.world_size = _rank_world(rank, world_size)
+        self.epoch = 0
+
+    @property
+    def columns(self) -> list[str]:
+        return list(self._shards.columns)
+
+    @property
+    def num_rows(self) -> int:
+        """Rows of the selected split(s) over all ranks (one epoch)."""
+        return self._shards.num_rows
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def units_for(self, consumer: int, consumers: int) -> list[int]:
+        """Row-group units consumer ``consumer`` of ``consumers`` reads this epoch, in order."""
+        order = np.arange(len(self._shards.units))
+        if self.shuffle:
+            order = np.random.default_rng([self.seed, self.epoch]).permutation(order)  # (units,)
+        return [int(u) for u in order[consumer::consumers]]
+
+    def __iter__(self):
+        info = get_worker_info()
+        workers, worker = (1, 0) if info is None else (info.num_workers, info.id)
+        consumers = self.world_size * workers
+        consumer = self.rank * workers + worker
+        units = self.units_for(consumer, consumers)
+        if not self.shuffle:
+            for u in units:
+                yield from self._shards.read_unit(u)
+            return
+        rng = np.random.default_rng([self.seed, self.epoch, consumer, consumers])
+        buf: list[dict] = []
+        for u in units:
+            for s in self._shards.read_unit(u):
+                if len(buf) < self.buffer_size:
+                    buf.append(s)
+                    continue
+                j = int(rng.integers(len(buf)))
+                buf[j], s = s, buf[j]
+                yield s
+        while buf:  # drain in random order
+            j = int(rng.integers(len(buf)))
+            buf[j], buf[-1] = buf[-1], buf[j]
+            yield buf.pop()
+
+
+class PairMapDataset(Dataset):
+    """Map-style dataset over a shard folder: ``len(ds)`` rows, ``ds[i]`` a sample dict (see the
+    module docstring), rows in index order. Each access decodes the row's whole row group and
+    keeps the last two decoded groups per process (sequential or row-group-local access is cheap;
+    uniformly random access costs one row group per row)."""
+
+    CACHE_GROUPS = 2
+
+    def __init__(self, root, split=None, columns=None, keep_float16: bool = False):
+        self._shards = _Shards(root, split, columns, keep_float16)
+        self._starts = np.cumsum([0] + [u[2] for u in self._shards.units]).tolist()  # (units + 1,)
+        self._cache: dict[int, list[dict]] = {}
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_cache"] = {}
+        return state
+
+    @property
+    def columns(self) -> list[str]:
+        return list(self._shards.columns)
+
+    def __len__(self) -> int:
+        return self._starts[-1]
+
+    def __getitem__(self, i: int) -> dict:
+        n = len(self)
+        if not isinstance(i, (int, np.integer)):
+            raise TypeError(f"index {i!r}: expected an integer")
+        i = int(i) + n if i < 0 else int(i)
+        if not 0 <= i < n:
+            raise IndexError(f"row {i} of a dataset with {n} rows")
+        u = bisect.bisect_right(self._starts, i) - 1
+        rows = self._cache.get(u)
+        if rows is None:
+            rows = self._shards.read_unit(u)
+            if len(self._cache) >= self.CACHE_GROUPS:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[u] = rows
+        s = rows[i - self._starts[u]]
+        return {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in s.items()}
+
+
+def collate(batch: list[dict]) -> dict:
+    """Batch samples: fixed-shape fields (and scalars) stacked to (B, ...) tensors; joint fields,
+    strings and ``bone_names`` kept as lists of length B."""
+    if not batch:
+        raise ValueError("collate of an empty batch")
+    out = {}
+    for key in batch[0]:
+        vals = [b[key] for b in batch]
+        kind = FIELDS[key].kind if key in FIELDS else None
+        stackable = (kind != "joint" and all(isinstance(v, torch.Tensor) for v in vals)
+                     and all(v.shape == vals[0].shape for v in vals))
+        # default_collate stacks straight into shared memory when called in a worker
+        out[key] = default_collate(vals) if stackable else vals
+    return out

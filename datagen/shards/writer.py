@@ -1,0 +1,271 @@
+"""Writing shards: deterministic Parquet bytes, atomic renames, completion markers, the index.
+
+Atomicity: every file goes to a temporary name in its own directory (``.NAME.tmp-<pid>``), is
+fsynced, then ``os.replace``d onto its final name (and the directory fsynced), so a reader never
+sees a truncated ``.parquet``. Order for one shard: parquet (rename) -> ``<shard>.done.json``
+marker (rename); ``index.json`` is written last, after every shard of the run.
+
+Determinism: the same records and ``SchemaMeta`` give the same bytes (no timestamps in Parquet
+footers; ``created_by`` names the pyarrow version, so bytes are stable per pyarrow version).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from pathlib import Path
+from typing import NamedTuple
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .schema import SCHEMA_VERSION, SchemaMeta, records_to_table
+
+#: rows per Parquet row group: the unit of random access and of reader work splitting. At full
+#: size (2 MB per pair) 8 rows = ~16 MB decoded per group (see bench/reader.py).
+ROW_GROUP_ROWS = 8
+ZSTD_LEVEL = 1
+MARKER_SUFFIX = ".done.json"
+INDEX_NAME = "index.json"
+FAILURES_NAME = "failures.parquet"
+
+_TMP_RE = re.compile(r"^\..+\.tmp-\d+$")
+
+#: the failures table: one row per pair that could not be built
+FAILURES_SCHEMA = pa.schema([
+    pa.field("pair_id", pa.string(), nullable=False),
+    pa.field("split", pa.string(), nullable=False),
+    pa.field("stage", pa.string(), nullable=False),
+    pa.field("exception", pa.string(), nullable=False),
+    pa.field("message", pa.string(), nullable=False),
+], metadata={b"datagen": json.dumps({"schema_version": SCHEMA_VERSION, "table": "failures"}).encode()})
+
+
+class ShardInfo(NamedTuple):
+    rows: int
+    bytes: int
+    sha256: str
+    path: Path
+
+
+def shard_name(i: int) -> str:
+    """File name of shard ``i``: ``shard-00000.parquet``."""
+    if not isinstance(i, int) or isinstance(i, bool) or not 0 <= i < 100_000:
+        raise ValueError(f"shard index {i!r}: expected an integer in [0, 99999]")
+    return f"shard-{i:05d}.parquet"
+
+
+def temp_path(path: str | os.PathLike) -> Path:
+    """The temporary name ``path`` is written under before its rename (same directory)."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def temp_files(directory: str | os.PathLike) -> list[Path]:
+    """Leftover temporary files under ``directory`` (recursively), e.g. after a ``kill -9``.
+
+    Removing them is the coordinator's job at the start of a run, before any worker writes.
+    """
+    return sorted(p for p in Path(directory).rglob(".*.tmp-*") if p.is_file() and _TMP_RE.match(p.name))
+
+
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _commit(tmp: Path, path: Path) -> None:
+    """fsync ``tmp``, rename it onto ``path``, fsync the directory."""
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = temp_path(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        _commit(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int) -> ShardInfo:
+    """Write ``table`` with the shard encodings to ``path`` atomically; returns its ShardInfo."""
+    if not isinstance(row_group_rows, int) or row_group_rows < 1:
+        raise ValueError(f"row_group_rows={row_group_rows!r}: expected a positive integer")
+    # byte stream split on float32/float64 leaves only: DuckDB cannot decode it on float16 (FLBA)
+    floats, nested, scalars = [], [], []
+    for field in table.schema:
+        typ = field.type
+        if pa.types.is_list(typ) or pa.types.is_fixed_size_list(typ):
+            nested.append(field.name)
+            if pa.types.is_floating(typ.value_type) and typ.value_type != pa.float16():
+                floats.append(f"{field.name}.list.element")  # the Parquet leaf column
+        else:
+            scalars.append(field.name)
+            if pa.types.is_floating(typ):
+                floats.append(field.name)
+    strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temp_path(path)
+    try:
+        pq.write_table(
+            table, tmp, row_group_size=row_group_rows, compression="zstd", compression_level=ZSTD_LEVEL,
+            use_byte_stream_split=floats or False, use_dictionary=strings or False,
+            write_statistics=scalars or False,  # min/max of 200k-value lists cost footer bytes, help nobody
+        )
+        info = ShardInfo(table.num_rows, tmp.stat().st_size, sha256_file(tmp), path)
+        _commit(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return info
+
+
+def write_shard(records, path: str | os.PathLike, schema_meta: SchemaMeta | pa.Schema,
+                row_group_rows: int = ROW_GROUP_ROWS) -> ShardInfo:
+    """Write ``records`` (PairRecords, in order) as one shard at ``path``, atomically.
+
+    ``schema_meta`` gives the sizes, point dtype and manifest hash (or is a schema from
+    ``arrow_schema``). Raises ValueError (naming pair and field) on a record of the wrong shape;
+    then nothing is written and an existing ``path`` is left untouched.
+    """
+    schema = schema_meta.schema() if isinstance(schema_meta, SchemaMeta) else schema_meta
+    table = records_to_table(records, schema)
+    return _write_parquet_atomic(table, Path(path), row_group_rows)
+
+
+# --- completion markers -------------------------------------------------------------------
+
+def marker_path(path: str | os.PathLike) -> Path:
+    path = Path(path)
+    return path.with_name(path.name + MARKER_SUFFIX)
+
+
+def write_marker(path: str | os.PathLike, info: ShardInfo) -> Path:
+    """Write ``<shard>.done.json`` (sha256, rows, bytes, schema version) after the shard's rename."""
+    path = Path(path)
+    body = {"shard": path.name, "rows": int(info.rows), "bytes": int(info.bytes), "sha256": info.sha256,
+            "schema_version": SCHEMA_VERSION}
+    out = marker_path(path)
+    _atomic_write_bytes(out, (json.dumps(body, sort_keys=True, indent=1) + "\n").encode())
+    return out
+
+
+def read_marker(path: str | os.PathLike) -> dict | None:
+    """The marker of shard ``path`` as a dict, None when missing or unreadable."""
+    try:
+        body = json.loads(marker_path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    keys = {"rows": int, "bytes": int, "sha256": str}
+    if not isinstance(body, dict) or any(not isinstance(body.get(k), t) for k, t in keys.items()):
+        return None
+    return body
+
+
+def marker_valid(path: str | os.PathLike) -> bool:
+    """True when shard ``path`` is complete: its marker exists, names the current schema version,
+    and the file's size and sha256 (re-hashed now) match it."""
+    path = Path(path)
+    body = read_marker(path)
+    if body is None or body.get("schema_version") != SCHEMA_VERSION:
+        return False
+    try:
+        if path.stat().st_size != body["bytes"]:
+            return False
+        return sha256_file(path) == body["sha256"]
+    except OSError:
+        return False
+
+
+# --- index and failures -------------------------------------------------------------------
+
+def write_failures(path: str | os.PathLike, rows) -> ShardInfo:
+    """Write the failures table (pair_id, split, stage, exception, message), atomically.
+
+    ``rows`` : iterable of dicts with those keys (``exception`` = the exception type's name),
+    kept in the given order.
+    """
+    rows = list(rows)
+    names = FAILURES_SCHEMA.names
+    for i, r in enumerate(rows):
+        missing = [k for k in names if k not in r]
+        if missing:
+            raise ValueError(f"failure row {i}: missing keys {missing}, expected {names}")
+    cols = [pa.array([str(r[k]) for r in rows], pa.string()) for k in names]
+    table = pa.Table.from_arrays(cols, schema=FAILURES_SCHEMA)
+    return _write_parquet_atomic(table, Path(path), row_group_rows=max(1, len(rows)))
+
+
+def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path: str | os.PathLike | None = None
+                ) -> Path:
+    """Write ``out_dir/index.json`` atomically (call it last): per shard its split, path relative to
+    ``out_dir``, rows, bytes, sha256 and schema version, plus the failures table's path.
+
+    ``shards_by_split`` : split name -> list of ShardInfo (paths inside ``out_dir``).
+    """
+    out_dir = Path(out_dir)
+    root = out_dir.resolve()
+    shards = []
+    for split in sorted(shards_by_split):
+        for info in sorted(shards_by_split[split], key=lambda s: str(s.path)):
+            p = Path(info.path)
+            p = (p if p.is_absolute() else Path.cwd() / p).resolve()
+            try:
+                rel = p.relative_to(root)
+            except ValueError:
+                raise ValueError(f"shard {info.path} is not inside the index folder {out_dir}") from None
+            shards.append({"split": str(split), "path": rel.as_posix(), "rows": int(info.rows),
+                           "bytes": int(info.bytes), "sha256": info.sha256, "schema_version": SCHEMA_VERSION})
+    failures = None
+    if failures_path is not None:
+        fp = Path(failures_path)
+        fp = (fp if fp.is_absolute() else Path.cwd() / fp).resolve()
+        failures = fp.relative_to(root).as_posix() if fp.is_relative_to(root) else str(fp)
+    splits = {}
+    for s in shards:
+        splits[s["split"]] = splits.get(s["split"], 0) + s["rows"]
+    body = {"schema_version": SCHEMA_VERSION, "rows": sum(splits.values()), "splits": splits,
+            "shards": shards, "failures": failures}
+    out = out_dir / INDEX_NAME
+    _atomic_write_bytes(out, (json.dumps(body, indent=1) + "\n").encode())
+    return out
+
+
+def read_index(out_dir: str | os.PathLike) -> dict:
+    """``out_dir/index.json`` as a dict (FileNotFoundError when absent, ValueError when malformed)."""
+    path = Path(out_dir) / INDEX_NAME
+    try:
+        body = json.loads(path.read_text())
+    except ValueError as e:
+        raise ValueError(f"{path}: not JSON ({e})") from e
+    if not isinstance(body, dict) or not isinstance(body.get("shards"), list):
+        raise ValueError(f"{path}: expected an object with a 'shards' list")
+    for i, s in enumerate(body["shards"]):
+        if not isinstance(s, dict) or not all(k in s for k in ("split", "path", "rows", "bytes", "sha256")):
+            raise ValueError(f"{path}: shards[{i}] lacks split/path/rows/bytes/sha256")
+        p = Path(s["path"])
+        if p.is_absolute() or ".." in p.parts:
+            raise ValueError(f"{path}: shards[{i}].path {s['path']!r} leaves the folder (expected a relative path)")
+    return body

@@ -1,0 +1,209 @@
+"""The torch reader: exactly-once splitting over workers x ranks, per-epoch shuffling, shapes, collate."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+torch = pytest.importorskip("torch", reason="the reader needs torch (the [torch] extra)")
+from torch.utils.data import DataLoader  # noqa: E402
+
+from datagen.reader import PairDataset, PairMapDataset, collate, discover_shards  # noqa: E402
+from datagen.shards import SchemaMeta, row_to_arrays, shard_name, write_index, write_shard  # noqa: E402
+from datagen.shards.validate import synthetic_record  # noqa: E402
+
+N, A, C = 48, 12, 6
+TRAIN_ROWS = (7, 5, 6)  # row groups of 2 -> 4 + 3 + 3 = 10 units
+TEST_ROWS = 3
+
+
+def _build(root: Path, point_dtype: str, index: bool = True) -> dict[str, list[str]]:
+    meta = SchemaMeta(N, A, C, point_dtype, "h")
+    rng = np.random.default_rng(7)
+    ids: dict[str, list[str]] = {"train": [], "test": []}
+    infos: dict[str, list] = {"train": [], "test": []}
+    for split, sizes in (("train", TRAIN_ROWS), ("test", (TEST_ROWS,))):
+        for s, rows in enumerate(sizes):
+            recs = [synthetic_record(f"{split}{s}_{i}|a:{i}|b:{i}|lbs", rng, N, A, C, n_joints=2 + (i % 4), split=split)
+                    for i in range(rows)]
+            ids[split] += [r.pair_id for r in recs]
+            infos[split].append(write_shard(recs, root / split / shard_name(s), meta, row_group_rows=2))
+    if index:
+        write_index(root, infos)
+    return ids
+
+
+@pytest.fixture(scope="module")
+def shards32(tmp_path_factory):
+    root = tmp_path_factory.mktemp("shards32")
+    return root, _build(root, "float32")
+
+
+@pytest.fixture(scope="module")
+def shards16(tmp_path_factory):
+    root = tmp_path_factory.mktemp("shards16")
+    return root, _build(root, "float16")
+
+
+def _ids(ds, workers: int = 0) -> list[str]:
+    if workers == 0:
+        return [s["pair_id"] for s in ds]
+    return [s["pair_id"] for s in DataLoader(ds, batch_size=None, num_workers=workers)]
+
+
+@pytest.mark.parametrize("shuffle", [True, False])
+def test_every_row_once_per_epoch_2_workers_2_ranks(shards32, shuffle):
+    root, ids = shards32
+    for epoch in (0, 1):
+        seen = Counter()
+        per_rank = []
+        for rank in (0, 1):
+            ds = PairDataset(root, split="train", columns=["pair_id"], shuffle=shuffle, seed=5, buffer_size=4,
+                             rank=rank, world_size=2)
+            ds.set_epoch(epoch)
+            got = _ids(ds, workers=2)
+            per_rank.append(set(got))
+            seen.update(got)
+        assert sorted(seen) == sorted(ids["train"]) and set(seen.values()) == {1}
+        assert per_rank[0] and per_rank[1] and not (per_rank[0] & per_rank[1])
+
+
+def test_more_consumers_than_row_groups(shards32):
+    root, ids = shards32
+    seen = Counter()
+    for rank in range(3):
+        seen.update(_ids(PairDataset(root, split="test", columns=["pair_id"], rank=rank, world_size=3), workers=2))
+    assert sorted(seen) == sorted(ids["test"]) and set(seen.values()) == {1}
+
+
+def test_shuffle_reproducible_and_differs_between_epochs(shards32):
+    root, ids = shards32
+
+    def order(seed, epoch, workers=0):
+        ds = PairDataset(root, split="train", columns=["pair_id"], seed=seed, buffer_size=6)
+        ds.set_epoch(epoch)
+        return _ids(ds, workers)
+
+    e0, e1 = order(1, 0), order(1, 1)
+    assert sorted(e0) == sorted(e1) == sorted(ids["train"])
+    assert e0 != e1
+    assert order(1, 0) == e0 and order(1, 1) == e1
+    assert order(2, 0) != e0
+    assert order(1, 0, workers=2) == order(1, 0, workers=2)
+    assert e0 != ids["train"]  # shuffled, not file order
+    plain = PairDataset(root, split="train", columns=["pair_id"], shuffle=False)
+    assert _ids(plain) == ids["train"]
+
+
+@pytest.mark.parametrize("storage", ["float32", "float16"])
+def test_shapes_dtypes_and_values(shards32, shards16, storage):
+    root, ids = shards32 if storage == "float32" else shards16
+    ds = PairDataset(root, split="train", shuffle=False)
+    samples = list(ds)
+    assert len(samples) == ds.num_rows == sum(TRAIN_ROWS)
+    table = pq.read_table(root / "train" / shard_name(0))
+    for i, s in enumerate(samples[:TRAIN_ROWS[0]]):
+        k = len(s["bone_names"])
+        shapes = {"source_points": (N, 6), "target_points": (N, 6), "source_bone": (N,), "anchor_idx": (A,),
+                  "source_proj": (N, 3), "target_proj": (N, 3), "target_anchors": (A, 3),
+                  "completion_anchors": (C, 3), "completion_dist": (C,), "to_asset": (4, 4),
+                  "bone_parents": (k,), "source_bones": (k, 6), "target_bones": (k, 6), "bone_radius": (k,),
+                  "bone_rigid": (k, 4, 4), "source_frame": (), "wrap_faces": ()}
+        for name, shape in shapes.items():
+            assert isinstance(s[name], torch.Tensor) and tuple(s[name].shape) == shape, name
+        for name in ("source_points", "target_proj", "completion_dist", "bone_rigid", "source_bones"):
+            assert s[name].dtype == torch.float32, name
+        assert s["to_asset"].dtype == torch.float64 and s["source_bone"].dtype == torch.int32
+        assert s["anchor_idx"].dtype == torch.int32 and s["to_asset"].dtype == torch.float64
+        assert isinstance(s["pair_id"], str) and isinstance(s["skinning"], str)
+        assert isinstance(s["bone_names"], list) and all(isinstance(b, str) for b in s["bone_names"])
+        ref = row_to_arrays(table, i)
+        assert s["pair_id"] == ref["pair_id"] == ids["train"][i]
+        for name in ("source_points", "bone_rigid", "to_asset", "bone_parents", "completion_dist"):
+            np.testing.assert_array_equal(s[name].numpy(), ref[name].astype(s[name].numpy().dtype), err_msg=name)
+        assert s["source_points"].numpy().flags.writeable
+    if storage == "float16":
+        kept = next(iter(PairDataset(root, split="train", columns=["source_points", "bone_rigid"], keep_float16=True)))
+        assert kept["source_points"].dtype == torch.float16 and kept["bone_rigid"].dtype == torch.float32
+
+
+def test_column_selection(shards32):
+    root, _ = shards32
+    s = next(iter(PairDataset(root, columns=["source_points", "pair_id"])))
+    assert set(s) == {"source_points", "pair_id"}
+    with pytest.raises(ValueError, match=r"unknown column\(s\) \['nope'\]"):
+        PairDataset(root, columns=["pair_id", "nope"])
+
+
+def test_collate_with_workers(shards32):
+    root, ids = shards32
+    ds = PairDataset(root, split="train", columns=["pair_id", "source_points", "bone_rigid", "bone_names", "wrap_faces"])
+    batches = list(DataLoader(ds, batch_size=4, num_workers=2, collate_fn=collate))
+    got = [p for b in batches for p in b["pair_id"]]
+    assert sorted(got) == sorted(ids["train"])
+    ref = PairMapDataset(root, split="train", columns=["source_points", "bone_rigid"])
+    row_of = {p: i for i, p in enumerate(ids["train"])}
+    for b in batches:  # values survive the trip through worker processes
+        for j, p in enumerate(b["pair_id"]):
+            want = ref[row_of[p]]
+            assert torch.equal(b["source_points"][j], want["source_points"])
+            assert torch.equal(b["bone_rigid"][j], want["bone_rigid"])
+    b = batches[0]
+    B = len(b["pair_id"])
+    assert b["source_points"].shape == (B, N, 6) and b["source_points"].dtype == torch.float32
+    assert b["wrap_faces"].shape == (B,)
+    assert isinstance(b["bone_rigid"], list) and len(b["bone_rigid"]) == B
+    assert all(m.shape == (len(n), 4, 4) for m, n in zip(b["bone_rigid"], b["bone_names"]))
+    with pytest.raises(ValueError, match="empty"):
+        collate([])
+
+
+def test_splits(shards32):
+    root, ids = shards32
+    assert sorted(_ids(PairDataset(root, columns=["pair_id"]))) == sorted(ids["train"] + ids["test"])
+    assert sorted(_ids(PairDataset(root, split=["test"], columns=["pair_id"]))) == sorted(ids["test"])
+    with pytest.raises(ValueError, match=r"split\(s\) \['val'\]"):
+        PairDataset(root, split="val")
+
+
+def test_folder_without_index(tmp_path):
+    ids = _build(tmp_path, "float32", index=False)
+    assert [s for _, s in discover_shards(tmp_path)] == ["test"] + ["train"] * 3
+    assert sorted(_ids(PairDataset(tmp_path, split="train", columns=["pair_id"]))) == sorted(ids["train"])
+
+
+def test_rank_from_environment_and_bad_rank(shards32, monkeypatch):
+    root, ids = shards32
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    got = []
+    for r in ("0", "1"):
+        monkeypatch.setenv("RANK", r)
+        ds = PairDataset(root, split="train", columns=["pair_id"])
+        assert (ds.rank, ds.world_size) == (int(r), 2)
+        got += _ids(ds)
+    assert sorted(got) == sorted(ids["train"])
+    with pytest.raises(ValueError, match="rank=2, world_size=2"):
+        PairDataset(root, rank=2, world_size=2)
+
+
+def test_map_dataset(shards32):
+    root, ids = shards32
+    ds = PairMapDataset(root, split="train", columns=["pair_id", "source_points", "bone_rigid"])
+    assert len(ds) == sum(TRAIN_ROWS)
+    assert [ds[i]["pair_id"] for i in range(len(ds))] == ids["train"]
+    assert ds[-1]["pair_id"] == ids["train"][-1]
+    with pytest.raises(IndexError):
+        ds[len(ds)]
+    ref = row_to_arrays(pq.read_table(root / "train" / shard_name(1)), 2)
+    s = ds[TRAIN_ROWS[0] + 2]
+    np.testing.assert_array_equal(s["source_points"].numpy(), ref["source_points"])
+    s["source_points"].zero_()  # callers own their tensors: the cache is untouched
+    np.testing.assert_array_equal(ds[TRAIN_ROWS[0] + 2]["source_points"].numpy(), ref["source_points"])
+    loader = DataLoader(ds, batch_size=3, shuffle=True, num_workers=2, collate_fn=collate,
+                        generator=torch.Generator().manual_seed(0))
+    got = [p for b in loader for p in b["pair_id"]]
+    assert sorted(got) == sorted(ids["train"])
