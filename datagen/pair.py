@@ -79,15 +79,15 @@ class StageTimer:
 
 
 class Skinner:
-    """Poses one character with one skinning method (LBS operator built once per mesh)."""
+    """Poses one character with one skinning method (the skinning operator is built once per mesh)."""
 
     def __init__(self, character: Character, method: str):
         if method not in ("lbs", "dqs"):
             raise ValueError(f"skinning must be 'lbs' or 'dqs', got {method!r}")
         self.character, self.method = character, method
         c = character
-        self._lbs = skinning.LinearBlendSkinner(c.vertices, c.skin_joints, c.skin_weights, c.n_joints) \
-            if method == "lbs" else None
+        op = skinning.LinearBlendSkinner if method == "lbs" else skinning.DualQuaternionSkinner
+        self._op = op(c.vertices, c.skin_joints, c.skin_weights, c.n_joints)  # built once per mesh
 
     def globals(self, pose: Pose) -> np.ndarray:
         """(p, k, 4, 4) joint world transforms of the poses (deltas on the bind pose)."""
@@ -96,10 +96,7 @@ class Skinner:
     def vertices(self, globals_: np.ndarray) -> np.ndarray:
         """globals_ (p, k, 4, 4) -> posed vertices (p, v, 3) float64."""
         mats = skinning.skin_matrices(globals_, self.character.inverse_bind)
-        if self._lbs is not None:
-            return np.asarray(self._lbs(mats))
-        c = self.character
-        return np.asarray(skinning.dqs(c.vertices, c.skin_joints, c.skin_weights, mats))
+        return np.ascontiguousarray(self._op(mats))
 
 
 @dataclass(slots=True, eq=False)
