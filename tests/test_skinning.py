@@ -89,6 +89,8 @@ def chain_character(k=5, seed=0, scaled=False) -> Character:
     s = rng.uniform(0.7, 1.3, size=(k, 3)) if scaled else np.ones((k, 3))
     base = np.broadcast_to(trs_to_matrix([0.1, 0.2, 0.3], quat_normalize([1, 0.2, 0, 0]), [0.5, 0.5, 0.5]), (k, 4, 4)).copy()
     g = sk.forward_kinematics(parents, t, r, s, base)[0]
+    inner = parents >= 0
+    base[inner] = g[parents[inner]]  # Character.base: each joint's scene parent at rest
     verts = rng.normal(size=(50, 3))
     return Character(name="chain", vertices=verts, faces=np.zeros((0, 3), np.int32), joint_names=[f"j{i}" for i in range(k)],
                      parents=parents, bind_global=g, inverse_bind=np.linalg.inv(g), skin_joints=rng.integers(0, k, (50, 2)).astype(np.int32),

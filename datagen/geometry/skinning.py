@@ -318,8 +318,20 @@ def character_pose_globals(character, pose, rest: str = "bind") -> np.ndarray:
     if rest == "scene":
         t = np.broadcast_to(np.asarray(character.rest_translation, dtype=np.float64), (len(q), k, 3)).copy()
         t[:, parents < 0] += rt[:, None, :]
-        r_pose = quat_mul(np.asarray(character.rest_rotation, dtype=np.float64)[None], q)  # (p, k, 4)
-        return forward_kinematics(parents, t, r_pose, np.asarray(character.rest_scale, dtype=np.float64), base)
+        rest_r = np.asarray(character.rest_rotation, dtype=np.float64)
+        scale = np.asarray(character.rest_scale, dtype=np.float64)
+        r_pose = quat_mul(rest_r[None], q)  # (p, k, 4)
+        local = trs_to_matrix(t, r_pose, scale)  # (p, k, 4, 4)
+        # Non-joint nodes between a joint and its parent joint (bitmoji has some): their rest
+        # transform C_j = inv(G_rest[parent]) @ base[j] sits between the two (identity otherwise).
+        inner = parents >= 0
+        if inner.any():
+            rest_local = trs_to_matrix(np.asarray(character.rest_translation, dtype=np.float64), rest_r, scale)
+            g_rest = _fk_locals(parents, rest_local[None], base[None])[0]  # (k, 4, 4) scene rest
+            between = np.linalg.solve(g_rest[parents[inner]], base[inner])  # (m, 4, 4)
+            if not np.allclose(between, np.eye(4), atol=1e-12):
+                local[:, inner] = between[None] @ local[:, inner]
+        return _fk_locals(parents, local, np.broadcast_to(base, local.shape))
     raise ValueError(f"rest must be 'bind' or 'scene', got {rest!r}")
 
 
