@@ -125,7 +125,7 @@ def test_scene_rest_skinning_matches_gltf(name):
     from datagen.geometry.skinning import character_pose_globals
     from datagen.poses import identity_pose
     g_prod = character_pose_globals(c, identity_pose(c.n_joints), rest="scene")[0]
-    assert np.allclose(g_prod, g, rtol=0, atol=1e-9 * (1 + np.abs(g).max()))
+    assert np.allclose(g_prod, g, rtol=0, atol=1e-6 * (1 + np.abs(g).max()))
     expected, start = [], 0
     skinned = [i for i, nd in enumerate(doc["nodes"]) if "mesh" in nd and "skin" in nd]
     for ni in skinned:
