@@ -31,6 +31,7 @@ import numpy as np
 
 from .assets.character import Character
 from .assets.motion import Pose
+from .geometry.cylinders import bone_tails
 from .geometry.transforms import axis_angle_to_quat, quat_mul
 
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
@@ -157,22 +158,18 @@ def finger_pose(character: Character, rng: np.random.Generator, frames: dict | N
 
 
 def twist_pose(character: Character, rng: np.random.Generator, max_deg: float) -> dict[int, np.ndarray]:
-    """Random twist of forearms and hands about their own bone axis, |angle| <= ``max_deg``.
+    """Random twist of forearms and hands about their own bone axis (head -> tail, the cylinder
+    stage's rule), |angle| <= ``max_deg``.
 
     Returns {joint index: local delta quaternion}, to be composed after the motion's rotation.
     """
     pos = character.bind_global[:, :3, 3]
     rot = _bind_rotations(character)
-    children: dict[int, list[int]] = {}
-    for j, p in enumerate(character.parents):
-        if p >= 0:
-            children.setdefault(int(p), []).append(j)
+    tails = bone_tails(pos, character.parents)  # the bone axis, as the cylinder stage sees it
     out = {}
     for j, name in enumerate(character.joint_names):
-        if not _TWIST_RE.search(_norm(name)) or j not in children:
-            continue
-        axis = pos[children[j][0]] - pos[j]
-        if np.linalg.norm(axis) == 0:
+        axis = tails[j] - pos[j]
+        if not _TWIST_RE.search(_norm(name)) or np.linalg.norm(axis) == 0:
             continue
         out[j] = axis_angle_to_quat(rot[j].T @ axis, np.radians(rng.uniform(-max_deg, max_deg)))
     return out

@@ -2,7 +2,8 @@
 
 A joint's **bone** runs from its head (the joint's global translation) to its tail:
 
-* a joint with children: the head of the child with the most descendants (ties: lowest index);
+* a joint with children: the head of the child with the most descendants (ties: the child whose
+  head is farthest from the joint, e.g. a hand's middle finger, then the lowest index);
 * a leaf: its head plus half its parent's bone vector (parent tail - parent head), so finger tips
   and head ends continue their parent's direction. With ``rest_globals`` (see :func:`bones`) that
   offset is taken at rest and carried by the leaf's own rigid motion, so that leaf tails move
@@ -56,28 +57,32 @@ def _descendants(par: np.ndarray) -> np.ndarray:
     return count
 
 
-def _main_child(par: np.ndarray) -> np.ndarray:
-    """(k,) child with the most descendants (ties: lowest index), -1 for leaves."""
+def _main_child(par: np.ndarray, heads: np.ndarray | None = None) -> np.ndarray:
+    """(k,) child with the most descendants, -1 for leaves. Ties: the child whose head is farthest
+    from the joint (a hand's middle finger rather than its thumb), then the lowest index."""
     desc = _descendants(par)
+    reach = np.zeros(len(par)) if heads is None else np.linalg.norm(heads - heads[np.maximum(par, 0)], axis=1)
     child = np.full(len(par), -1, dtype=np.int64)
-    for j in range(len(par)):  # increasing j: the first of equal counts wins
+    for j in range(len(par)):  # increasing j: the first of equal keys wins
         p = par[j]
-        if p >= 0 and (child[p] < 0 or desc[j] > desc[child[p]]):
+        if p >= 0 and (child[p] < 0 or (desc[j], reach[j]) > (desc[child[p]], reach[child[p]])):
             child[p] = j
     return child
 
 
-def bone_tails(heads: np.ndarray, parents: np.ndarray) -> np.ndarray:
+def bone_tails(heads: np.ndarray, parents: np.ndarray, ref_heads: np.ndarray | None = None) -> np.ndarray:
     """Tails of all bones from their heads (rule in the module docstring).
 
     heads : (k, 3) float, parents : (k,) int (-1 for roots, parents before children).
+    ref_heads : (k, 3) float or None, heads of a reference pose (the rest pose) on which the
+      main-child ties are broken, so every pose of one skeleton picks the same children.
     Returns (k, 3) float64.
     """
     h = np.asarray(heads, dtype=np.float64)
     if h.ndim != 2 or h.shape[1] != 3:
         raise ValueError(f"heads must be (k, 3), got {h.shape}")
     par = _check_parents(parents, len(h))
-    child = _main_child(par)
+    child = _main_child(par, h if ref_heads is None else np.asarray(ref_heads, dtype=np.float64))
     tails = h.copy()
     inner = child >= 0
     tails[inner] = h[child[inner]]
@@ -154,11 +159,11 @@ def bones(globals_: np.ndarray, parents: np.ndarray, rest_globals: np.ndarray | 
     """
     g = np.asarray(globals_, dtype=np.float64)
     heads = g[:, :3, 3]
-    tails = bone_tails(heads, parents)
-    if rest_globals is not None:
-        rest = np.asarray(rest_globals, dtype=np.float64)
-        if rest.shape != g.shape:
-            raise ValueError(f"rest_globals must be {g.shape}, got {rest.shape}")
+    rest = None if rest_globals is None else np.asarray(rest_globals, dtype=np.float64)
+    if rest is not None and rest.shape != g.shape:
+        raise ValueError(f"rest_globals must be {g.shape}, got {rest.shape}")
+    tails = bone_tails(heads, parents, None if rest is None else rest[:, :3, 3])
+    if rest is not None:
         leaf = _main_child(_check_parents(parents, len(g))) < 0
         rest_bones = np.concatenate([rest[:, :3, 3], bone_tails(rest[:, :3, 3], parents)], axis=1)
         moved = transform_bones(bone_rigid(rest, g), rest_bones)  # (k, 6)
