@@ -258,7 +258,9 @@ def _resolve_globs(base: Path, patterns: list[str], kinds: tuple[str, ...]) -> d
     for pat in patterns:
         full = pat if os.path.isabs(pat) else str(base / pat)
         matches = sorted(glob.glob(full, recursive=True))
-        root = Path(full.split("*", 1)[0]).parent if "*" in full else Path(full).parent
+        # ids are relative to the folder before the first wildcard ("data/**/*.glb" -> "data")
+        prefix = full.split("*", 1)[0] if "*" in full else full
+        root = Path(prefix) if prefix.endswith(os.sep) else Path(prefix).parent
         for m in matches:
             if Path(m).suffix.lower() not in kinds or not os.path.isfile(m):
                 continue

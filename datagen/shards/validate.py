@@ -272,6 +272,8 @@ def validate_shard(path: str | Path, name: str | None = None, split: str | None 
             problems.append(Problem(name, row0, None, "readable", f"row group {g}: {type(e).__name__}: {e}"))
             row0 += pf.metadata.row_group(g).num_rows
             continue
+        if table.num_rows == 0:  # a shard whose every pair failed is valid and empty
+            continue
         cols = table_to_arrays(table)
         found = _check_fixed(cols, point_dtype, n_points) + _check_joint_finite(cols) + _check_joints(cols, point_dtype)
         for r, col, check, msg in sorted(found, key=lambda t: (t[0], t[1], t[2])):
