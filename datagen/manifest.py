@@ -19,6 +19,10 @@ Schema (every key optional unless marked; unknown keys are errors)::
     [pairs]      targets_per_source = 4   skinning = "lbs" | "dqs"
                  source_frames = { mode = "stride" | "random", count = 4, stride = 30, start = 0 }
                  rest_source_prob = 0.1   rest_target_prob = 0.1   finger_prob = 0.5   twist_deg = 0
+                 explicit = [{ pair_id, split, character, source = { motion, frame },
+                               target = { motion, frame }, target_index }, ...]
+                     (a resolved list, as `datagen select-stress` writes: exactly these pairs are
+                      built, grouped into sources in list order; splits then only hold out)
     [geometry]   n_points = 32768  n_anchors = 4096  n_completion = 512  alpha = 0.02
                  offset = 0.001  wrap = true  radius_ratio = 0.25  extent = 0.95
                  point_dtype = "float32" | "float16"
@@ -51,7 +55,8 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
                 "root_translation": ((str,), "drop"), "joint_map": ((dict,), {})},
     "pairs": {"targets_per_source": ((int,), 4), "skinning": ((str,), "lbs"), "source_frames": ((dict,), {}),
               "rest_source_prob": ((float, int), 0.1), "rest_target_prob": ((float, int), 0.1),
-              "finger_prob": ((float, int), 0.5), "twist_deg": ((float, int), 0.0)},
+              "finger_prob": ((float, int), 0.5), "twist_deg": ((float, int), 0.0),
+              "explicit": ((list,), None)},
     "geometry": {"n_points": ((int,), constants.N_POINTS), "n_anchors": ((int,), constants.N_ANCHORS),
                  "n_completion": ((int,), constants.N_COMPLETION), "alpha": ((float,), constants.WRAP_ALPHA),
                  "offset": ((float,), constants.WRAP_OFFSET), "wrap": ((bool,), True),
@@ -215,6 +220,13 @@ class SourceSpec:
     def source_id(self) -> str:
         return f"{self.character}|{self.source}"
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "SourceSpec":
+        """Inverse of ``dataclasses.asdict`` (tasks travel to workers as JSON)."""
+        pairs = [PairSpec(p["pair_id"], p["split"], p["character"], PoseRef(**p["source"]), PoseRef(**p["target"]),
+                          p["target_index"]) for p in d["pairs"]]
+        return cls(d["split"], d["character"], PoseRef(**d["source"]), pairs)
+
 
 @dataclass(slots=True)
 class ShardSpec:
@@ -344,15 +356,60 @@ def make_plan(manifest: Manifest) -> Plan:
     return plan
 
 
+def _explicit_sources(plan: Plan, entries: list) -> list[SourceSpec]:
+    """SourceSpecs of a resolved pair list, grouped by (split, character, source) in list order."""
+    skin = plan.manifest.pairs["skinning"]
+    groups: dict[tuple, SourceSpec] = {}
+    for i, e in enumerate(entries):
+        where = f"pairs.explicit[{i}]"
+        try:
+            src, tgt = PoseRef(str(e["source"]["motion"]), int(e["source"]["frame"])), \
+                PoseRef(str(e["target"]["motion"]), int(e["target"]["frame"]))
+            spec = PairSpec(str(e["pair_id"]), str(e["split"]), str(e["character"]), src, tgt, int(e["target_index"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ConfigError(f"{where} must be {{pair_id, split, character, source = {{motion, frame}}, "
+                              f"target = {{motion, frame}}, target_index}}: {err!r}") from None
+        if spec.character not in plan.characters:
+            raise ConfigError(f"{where}.character {spec.character!r} is not among the inputs")
+        for ref in (src, tgt):
+            if ref.motion != "rest" and ref.motion not in plan.motions:
+                raise ConfigError(f"{where}: motion {ref.motion!r} is not among the inputs")
+        want = f"{spec.character}|{src}|{tgt}|{skin}|{spec.target_index}"
+        if spec.pair_id != want:
+            raise ConfigError(f"{where}.pair_id {spec.pair_id!r} does not match its fields ({want!r})")
+        key = (spec.split, spec.character, src)
+        groups.setdefault(key, SourceSpec(spec.split, spec.character, src, [])).pairs.append(spec)
+    return list(groups.values())
+
+
+def _shard(plan: Plan, split: str, sources: list[SourceSpec]) -> None:
+    """Cut one split's sources into shards of about pairs_per_shard pairs (sources kept whole)."""
+    per_shard = plan.manifest.shards["pairs_per_shard"]
+    shard: list[SourceSpec] = []
+    count = 0
+    for s in sources:
+        if shard and count + len(s.pairs) > per_shard:
+            plan.shards.append(ShardSpec(split, sum(sh.split == split for sh in plan.shards), shard))
+            shard, count = [], 0
+        shard.append(s)
+        count += len(s.pairs)
+    if shard:
+        plan.shards.append(ShardSpec(split, sum(sh.split == split for sh in plan.shards), shard))
+
+
 def _enumerate(plan: Plan) -> None:
     m = plan.manifest
+    if m.pairs["explicit"] is not None:
+        sources = _explicit_sources(plan, m.pairs["explicit"])
+        for split in dict.fromkeys(s.split for s in sources):
+            _shard(plan, split, [s for s in sources if s.split == split])
+        return
     seed = m.seed
     pairs_cfg = m.pairs
     fr = pairs_cfg["source_frames"]
     char_ids, clip_ids = list(plan.characters), list(plan.motions)
     taken_c: set[str] = set()
     taken_m: set[str] = set()
-    per_shard = m.shards["pairs_per_shard"]
     for split, rule in m.splits.items():
         chars = _take(char_ids, rule["characters"], taken_c)
         clips = _take(clip_ids, rule["motions"], taken_m)
@@ -377,16 +434,7 @@ def _enumerate(plan: Plan) -> None:
                 unique.append(s)
         if rule["max_sources"] >= 0:
             unique = unique[: rule["max_sources"]]
-        shard: list[SourceSpec] = []
-        count = 0
-        for s in unique:
-            if shard and count + len(s.pairs) > per_shard:
-                plan.shards.append(ShardSpec(split, sum(sh.split == split for sh in plan.shards), shard))
-                shard, count = [], 0
-            shard.append(s)
-            count += len(s.pairs)
-        if shard:
-            plan.shards.append(ShardSpec(split, sum(sh.split == split for sh in plan.shards), shard))
+        _shard(plan, split, unique)
 
 
 def _frames(n: int, fr: dict, rng: np.random.Generator) -> list[int]:

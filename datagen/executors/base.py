@@ -43,6 +43,7 @@ class ShardTask:
     manifest_hash: str
     pair_timeout: float = 300.0
     exclude: dict[str, dict] = field(default_factory=dict)  # pair id -> failure row (crash/timeout)
+    failpoints: str = ""           # test-only: the coordinator's DATAGEN_FAILPOINT (see child.py)
 
     @property
     def path(self) -> Path:
@@ -157,7 +158,8 @@ def make_tasks(plan, out_dir: str, pair_timeout: float) -> list[ShardTask]:
             characters={c: plan.characters[c] for c in chars},
             motions={c: plan.motions[c] for c in clips},
             pairs_cfg=m.pairs, motions_cfg=m.motions, strict_weights=m.characters["strict_weights"],
-            geometry=m.geometry, seed=m.seed, manifest_hash=plan.manifest_hash, pair_timeout=pair_timeout))
+            geometry=m.geometry, seed=m.seed, manifest_hash=plan.manifest_hash, pair_timeout=pair_timeout,
+            failpoints=os.environ.get("DATAGEN_FAILPOINT", "")))
     return tasks
 
 

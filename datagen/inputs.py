@@ -1,0 +1,97 @@
+"""The inputs of one shard: characters and clips loaded once, clips retargeted once per
+(character, clip), and the poses of every source and target built the same way wherever they
+are needed (the shard builder and the audit).
+
+Random streams: ``source_rng`` and ``pair_rng`` derive from (manifest seed, identity) only, so a
+pose or a sample never depends on which worker builds it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .assets.motion import Pose
+from .manifest import PoseRef, SourceSpec, derive_rng
+
+
+def source_rng(seed: int, split: str, source_id: str) -> np.random.Generator:
+    """Generator of one source's pose augmentation and geometry samples."""
+    return derive_rng(seed, "source", split, source_id)
+
+
+def pair_rng(seed: int, pair_id: str) -> np.random.Generator:
+    """Generator of one pair's target pose augmentation and target samples."""
+    return derive_rng(seed, "pair", pair_id)
+
+
+class ShardInputs:
+    """Characters, clips and poses for a list of sources.
+
+    sources : list[SourceSpec]; characters, motions : id -> path; pairs_cfg, motions_cfg : the
+    manifest's [pairs] and [motions]; timer : optional ``pair.StageTimer`` (load_motion and
+    retarget seconds); character_cache, motion_cache : dicts shared across shards (optional).
+    Failures raise: ``character`` an AssetError from the loader, ``pose`` a MotionError or
+    RetargetError, so the caller can record the stage.
+    """
+
+    def __init__(self, sources: list[SourceSpec], characters: dict[str, str], motions: dict[str, str],
+                 pairs_cfg: dict, motions_cfg: dict, strict_weights: bool = False, timer=None,
+                 character_cache: dict | None = None, motion_cache: dict | None = None):
+        from .pair import StageTimer
+
+        self.paths_c, self.paths_m = characters, motions
+        self.cfg, self.motions_cfg, self.strict = pairs_cfg, motions_cfg, strict_weights
+        self.timer = timer or StageTimer()
+        self.characters = {} if character_cache is None else character_cache
+        self.motions = {} if motion_cache is None else motion_cache
+        self.needed: dict[tuple[str, str], set[int]] = {}  # frames per (character, clip)
+        for s in sources:
+            for ref in [s.source, *(p.target for p in s.pairs)]:
+                if ref.motion != "rest":
+                    self.needed.setdefault((s.character, ref.motion), set()).add(int(ref.frame))
+        self._poses: dict[tuple[str, str], tuple[list[int], Pose]] = {}
+
+    def character(self, cid: str):
+        """The loaded character ``cid`` (cached; a load error is cached and raised again)."""
+        from .assets.loader import load_character
+
+        if cid not in self.characters:
+            try:
+                self.characters[cid] = load_character(self.paths_c[cid], strict=self.strict)
+            except Exception as e:
+                self.characters[cid] = e
+        c = self.characters[cid]
+        if isinstance(c, Exception):
+            raise c
+        return c
+
+    def pose(self, cid: str, ref: PoseRef, rng: np.random.Generator) -> Pose:
+        """One pose of ``ref`` on character ``cid`` (bind-pose deltas), with finger and twist
+        augmentation drawn from ``rng`` as the manifest asks."""
+        from .assets.bvh import read_bvh
+        from .assets.retarget import retarget
+        from .poses import apply_finger_pose, apply_twist, finger_pose, identity_pose, twist_pose
+
+        c = self.character(cid)
+        if ref.motion == "rest":
+            pose = identity_pose(c.n_joints)
+        else:
+            key = (cid, ref.motion)
+            if key not in self._poses:
+                if ref.motion not in self.motions:
+                    with self.timer("load_motion"):
+                        self.motions[ref.motion] = read_bvh(self.paths_m[ref.motion])
+                frames = sorted(self.needed[key])
+                with self.timer("retarget"):
+                    p = retarget(self.motions[ref.motion], c, frames=frames,
+                                 joint_map=self.motions_cfg["joint_map"] or None,
+                                 root=self.motions_cfg["root_translation"])
+                self._poses[key] = (frames, p)
+            frames, p = self._poses[key]
+            i = frames.index(int(ref.frame))
+            pose = Pose(p.rotations[i:i + 1].copy(), p.root_translation[i:i + 1].copy())
+        if rng.random() < self.cfg["finger_prob"]:
+            apply_finger_pose(pose, finger_pose(c, rng))
+        if self.cfg["twist_deg"] > 0:
+            apply_twist(pose, twist_pose(c, rng, self.cfg["twist_deg"]))
+        return pose
