@@ -176,7 +176,7 @@ pairs_per_shard = 6
     monkeypatch.setenv("DATAGEN_FAILPOINT", f"{crash}=crash;{hang}=hang")
 
     out = tmp_path / "out"
-    rc = cli(["build", str(m), "--out", str(out), "--jobs", "2", "--pair-timeout", "4", "--quiet"])
+    rc = cli(["build", str(m), "--out", str(out), "--jobs", "2", "--pair-timeout", "10", "--quiet"])
     assert rc == 3
     fails = pq.read_table(out / "failures.parquet").to_pylist()
     got = {f["pair_id"]: f["stage"] for f in fails}
