@@ -240,8 +240,8 @@ def column_to_numpy(column: pa.Array | pa.ChunkedArray, field: pa.Field):
     """One column of ``rows`` values as numpy: "array" fields -> (rows, *shape) of the stored dtype;
     "joint" fields -> list of (k, *per_joint) arrays (list[str] for names); strings -> list[str];
     int/float scalars -> (rows,) array."""
-    if isinstance(column, pa.ChunkedArray):
-        column = column.combine_chunks()
+    if isinstance(column, pa.ChunkedArray):  # one chunk (one row group): no concatenation copy
+        column = column.chunk(0) if column.num_chunks == 1 else column.combine_chunks()
     kind = FIELDS[field.name].kind if field.name in FIELDS else None
     typ = field.type
     if pa.types.is_fixed_size_list(typ):
