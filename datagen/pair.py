@@ -212,7 +212,7 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
 
     # stage 2: one similarity for the pair; everything stored is in its frame
     frame = normalize.canonical_frame(src.globals[:, :3, 3], c.joint_names)
-    n_mat = normalize.normalization(frame, [src.wrap_vertices, src.vertices, verts_t, src.proj, proj_t,
+    n_mat = normalize.normalization(frame, [src.wrap_vertices, src.vertices, verts_t, src.proj, proj_t, anchors_t,
                                             src.bones.reshape(-1, 3), bones_t.reshape(-1, 3)],
                                     params.extent)
     scale = float(np.cbrt(np.linalg.det(n_mat[:3, :3])))
