@@ -129,18 +129,46 @@ class _Shards:
     def to_samples(self, table: pa.Table) -> list[dict]:
         rows = table.num_rows
         samples = [{} for _ in range(rows)]
+        arrays: list[tuple[str, np.ndarray]] = []  # (name, (rows, ...) column) of the array-valued fields
         for name in self.columns:
             col = column_to_numpy(table.column(name), self.fields[name])
-            for r in range(rows):
-                v = col[r]
-                if isinstance(v, (np.ndarray, np.generic)):
-                    # one copy per row: the tensor owns writable memory (not the row group's read-only
-                    # Arrow buffer, and not a view that would keep the whole group alive in the buffer)
-                    v = np.asarray(v)
+            if isinstance(col, np.ndarray) and col.ndim > 1 or isinstance(col, list) and col \
+                    and isinstance(col[0], np.ndarray):
+                arrays.append((name, col))
+            else:
+                for r in range(rows):
+                    v = col[r]
+                    samples[r][name] = torch.from_numpy(np.array(v)) if isinstance(v, np.generic) else v
+        in_worker = get_worker_info() is not None
+        for r in range(rows):
+            if not in_worker:  # one copy per field: the tensors own writable memory
+                for name, col in arrays:
+                    v = np.asarray(col[r])
                     dtype = np.float32 if v.dtype == np.float16 and not self.keep_float16 else v.dtype
-                    v = torch.from_numpy(np.array(v, dtype=dtype))
-                samples[r][name] = v
+                    samples[r][name] = torch.from_numpy(np.array(v, dtype=dtype))
+                continue
+            # in a DataLoader worker, one copy per row into ONE buffer: the row's tensors share a
+            # single storage, so the worker moves one shared-memory segment per sample instead of
+            # one per field
+            parts = []
+            for name, col in arrays:
+                v = np.asarray(col[r])
+                dtype = np.float32 if v.dtype == np.float16 and not self.keep_float16 else v.dtype
+                parts.append((name, v, np.dtype(dtype)))
+            offsets = np.cumsum([0] + [-(-v.size * dt.itemsize // 8) * 8 for _, v, dt in parts])  # 8-aligned
+            buf = np.empty(int(offsets[-1]), dtype=np.uint8)
+            storage = torch.from_numpy(buf)
+            for (name, v, dt), off in zip(parts, offsets[:-1]):
+                nbytes = v.size * dt.itemsize
+                dst = buf[off:off + nbytes].view(dt).reshape(v.shape)
+                dst[...] = v
+                samples[r][name] = storage[off:off + nbytes].view(_TORCH_DTYPES[dt]).view(v.shape)
         return samples
+
+
+_TORCH_DTYPES = {np.dtype(k): v for k, v in {
+    np.float16: torch.float16, np.float32: torch.float32, np.float64: torch.float64,
+    np.int32: torch.int32, np.int64: torch.int64, np.int16: torch.int16, np.uint8: torch.uint8}.items()}
 
 
 def _rank_world(rank: int | None, world_size: int | None) -> tuple[int, int]:

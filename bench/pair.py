@@ -1,0 +1,337 @@
+"""Pair synthesis end to end on one core: per-stage seconds, pairs per second, peak RSS, and
+the peers a user would reach for, measured in the same process on the same inputs.
+
+Characters: Xbot.glb from ../shared/realdata (loaded with ``load_character``, 1.81 m, 49112
+faces) when present, and the procedural character ``generate_character(0)``. Poses: one source
+and 4 targets retargeted from ``mixamo_test_freebvh.bvh`` when present, else bind poses with a
+few seeded shoulder/elbow/hip/knee rotations. Sizes are the paper's (32768 points, 4096 anchors,
+512 completion anchors, alpha 0.02, offset 0.001).
+
+Per character: ``make_source`` once and ``make_pair`` for the 4 targets (``StageTimer`` gives
+the stages), then ``write_shard`` of the 4 records into a temporary folder; best of ``REPS``
+repetitions by total time (every stage reported from that one repetition). Peers, on the
+pipeline's own inputs of that repetition: area sampling of the source wrap and of the posed
+target vs ``trimesh.sample.sample_surface``; exact closest points of the wrap samples on the
+posed clean source vs ``trimesh.proximity.closest_point`` (with its error rate against our
+distances, and ours checked by brute force over all faces on a subset); FPS 4096 of the wrap
+samples vs ``fpsample.bucket_fps_kdline_sampling`` (h=7).
+
+The script re-executes itself pinned to one core with one BLAS/OpenMP thread (the variables
+must be set before numpy is imported). Usage: ``python bench/pair.py [--quick]`` (``--quick``:
+trimesh's closest point on 4096 of the queries, time scaled to all of them).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+PIN_ENV = "DATAGEN_BENCH_PAIR_PINNED"
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _reexec_pinned(argv: list[str]) -> int:
+    """Run this script again with one BLAS/OpenMP thread (set before numpy loads); its exit code."""
+    env = dict(os.environ, **{v: "1" for v in THREAD_VARS}, **{PIN_ENV: "1"})
+    return subprocess.run([sys.executable, os.path.abspath(__file__), *argv], env=env).returncode
+
+
+if __name__ == "__main__" and os.environ.get(PIN_ENV) != "1":
+    sys.exit(_reexec_pinned(sys.argv[1:]))
+
+import resource  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import fpsample  # noqa: E402
+import trimesh  # noqa: E402
+
+from bench._results import write_section  # noqa: E402
+from bench.pair_stages import best_of, greedy_ok  # noqa: E402
+from datagen.assets.bvh import read_bvh  # noqa: E402
+from datagen.assets.loader import load_character  # noqa: E402
+from datagen.assets.motion import Pose  # noqa: E402
+from datagen.assets.procedural import generate_character  # noqa: E402
+from datagen.assets.retarget import retarget  # noqa: E402
+from datagen.geometry.correspond import MeshQuery  # noqa: E402
+from datagen.geometry.fps import KDLINE_HEIGHT, farthest_point_sampling  # noqa: E402
+from datagen.geometry.sampling import sample_surface  # noqa: E402
+from datagen.geometry.transforms import axis_angle_to_quat, quat_mul  # noqa: E402
+from datagen.pair import PairParams, Skinner, StageTimer, make_pair, make_source  # noqa: E402
+from datagen.poses import identity_pose  # noqa: E402
+from datagen.shards.schema import SchemaMeta  # noqa: E402
+from datagen.shards.writer import write_shard  # noqa: E402
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+XBOT = REALDATA / "characters" / "Xbot.glb"
+CLIP = REALDATA / "motions" / "mixamo_test_freebvh.bvh"
+CLIP_FRAMES = (10, 25, 40, 55, 68)  # source, then the 4 targets
+N_TARGETS = 4
+REPS = 3
+SAMPLING_REPS = 21  # sampling takes ~10 ms: many alternating repetitions
+BRUTE_QUERIES = 64  # closest-point queries checked against every face
+SEED = 0
+
+# targets (issue 5), never loosened
+MAX_REST_S = 0.2       # everything but the wrap, per pair
+MIN_PAIRS_PER_S = 3.0  # including the wrap and the shard write, one core
+MAX_RSS_MB = 1536.0
+MIN_CLOSEST_SPEEDUP = 8.0
+MAX_FPS_RATIO = 1.5
+MAX_SAMPLING_RATIO = 1.0
+
+PER_SOURCE = ("skin", "wrap", "sample", "correspond", "fps", "cylinders")  # make_source stages
+PER_TARGET = ("skin", "sample", "target")                                   # make_pair stages
+
+
+def pin_one_core() -> int:
+    """Pin this process to its first allowed CPU; returns that CPU."""
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    os.sched_setaffinity(0, {cpu})
+    return cpu
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process so far, MiB (Linux ru_maxrss is KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bent_poses(character, n: int, seed: int) -> Pose:
+    """n bind poses with seeded rotations (20-60 deg) of shoulders, elbows, hips and knees.
+
+    Returns Pose: rotations (n, k, 4) float64, root_translation (n, 3) float64.
+    """
+    rng = np.random.default_rng(seed)
+    pose = identity_pose(character.n_joints, n)
+    keys = ("arm", "forearm", "upleg", "leg")  # Mixamo-like names; others stay in bind pose
+    joints = [j for j, name in enumerate(character.joint_names)
+              if name.lower().split(":")[-1].removeprefix("left").removeprefix("right") in keys]
+    for j in joints:
+        axis = rng.normal(size=(n, 3))  # (n, 3)
+        angle = np.radians(rng.uniform(20.0, 60.0, n))  # (n,)
+        pose.rotations[:, j] = quat_mul(axis_angle_to_quat(axis, angle), pose.rotations[:, j])
+    return pose
+
+
+def load_inputs() -> list[tuple[str, object, Pose, str]]:
+    """(label, character, poses (1 + N_TARGETS), how the poses were made) per benchmark character."""
+    clip = read_bvh(CLIP) if CLIP.exists() else None
+    chars = []
+    if XBOT.exists():
+        chars.append(load_character(XBOT))
+    chars.append(generate_character(SEED))
+    out = []
+    for c in chars:
+        if clip is not None:
+            poses, how = retarget(clip, c, frames=list(CLIP_FRAMES)), f"{CLIP.name} frames {list(CLIP_FRAMES)}"
+        else:
+            poses, how = bent_poses(c, 1 + N_TARGETS, SEED), "bind pose + seeded limb rotations"
+        label = f"{c.name} ({len(c.faces)} faces, {c.n_joints} joints)"
+        out.append((label, c, poses, how))
+    return out
+
+
+def one_pose(poses: Pose, i: int) -> Pose:
+    return Pose(poses.rotations[i:i + 1].copy(), poses.root_translation[i:i + 1].copy())
+
+
+def run_source(skinner: Skinner, poses: Pose, params: PairParams, out_dir: Path) -> dict:
+    """One source, N_TARGETS pairs, one shard of them. Seconds per stage (source / targets
+    summed / write) and the Source (the peers' inputs)."""
+    rng = np.random.default_rng(SEED)
+    t_src, t_tgt = StageTimer(), StageTimer()
+    t0 = time.perf_counter()
+    src = make_source(skinner, one_pose(poses, 0), params, rng, t_src)
+    records = []
+    for i in range(1, 1 + N_TARGETS):
+        ids = {"pair_id": f"bench-{i}", "split": "train", "character": skinner.character.name,
+               "source_motion": "bench", "source_frame": 0, "target_motion": "bench", "target_frame": i}
+        records.append(make_pair(skinner, src, one_pose(poses, i), params, rng, ids, t_tgt))
+    t1 = time.perf_counter()
+    meta = SchemaMeta(params.n_points, params.n_anchors, params.n_completion, "float32", "bench")
+    info = write_shard(records, out_dir / "shard-00000.parquet", meta)
+    t2 = time.perf_counter()
+    return {"source": dict(t_src.seconds), "targets": dict(t_tgt.seconds), "pairs_s": t1 - t0,
+            "write": t2 - t1, "total": t2 - t0, "src": src, "bytes": info.bytes}
+
+
+def brute_closest_distance(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Exact closest distance of each query over every face (no acceleration structure).
+
+    vertices (v, 3) float64, faces (f, 3) int, queries (q, 3) float64 -> (q,) float64.
+    """
+    tris = vertices[faces]  # (f, 3, 3)
+    out = np.empty(len(queries))
+    for i, q in enumerate(queries):
+        cp = trimesh.triangles.closest_point(tris, np.broadcast_to(q, (len(tris), 3)))  # (f, 3)
+        out[i] = np.sqrt(((cp - q) ** 2).sum(axis=1).min())
+    return out
+
+
+def interleaved_best(ours, peer, reps: int) -> tuple[float, float]:
+    """Best seconds of ``ours()`` and ``peer()`` timed alternately (a load spike hits both)."""
+    t_ours, t_peer = float("inf"), float("inf")
+    for _ in range(reps):
+        t_ours = min(t_ours, best_of(ours, 1)[0])
+        t_peer = min(t_peer, best_of(peer, 1)[0])
+    return t_ours, t_peer
+
+
+def peers(c, src, params: PairParams, quick: bool) -> list[tuple]:
+    """(stage, ours s, peer name, peer s, target kind, note) rows on the pipeline's inputs."""
+    rows = []
+    faces = np.asarray(c.faces, dtype=np.int64)
+    diag = float(np.linalg.norm(src.vertices.max(0) - src.vertices.min(0)))
+    n = params.n_points
+
+    # --- area sampling: the source wrap (a fresh mesh per source) and the posed clean mesh
+    for what, v, f in (("source wrap", src.wrap_vertices, src.wrap_faces), ("posed clean mesh", src.vertices, faces)):
+        t_ours, t_tm = interleaved_best(lambda: sample_surface(v, f, n, np.random.default_rng(1)),
+                                        lambda: trimesh.sample.sample_surface(trimesh.Trimesh(v, f, process=False),
+                                                                              n, seed=1), SAMPLING_REPS)
+        rows.append((f"area sampling {n} on the {what} ({len(f)} faces)", t_ours, "trimesh.sample.sample_surface",
+                     t_tm, "sampling", ""))
+
+    # --- exact closest points of the wrap samples on the posed clean source
+    q = src.points
+    t_ours, (_, _, _, dist) = best_of(lambda: MeshQuery(src.vertices, faces).closest(q), 3)
+    n_tm = 4096 if quick else len(q)
+    tm_mesh = trimesh.Trimesh(src.vertices, faces, process=False)
+    t_tm, (_, tm_d, _) = best_of(lambda: trimesh.proximity.closest_point(tm_mesh, q[:n_tm]), 1)
+    t_tm *= len(q) / n_tm
+    excess = tm_d - dist[:n_tm]  # (n_tm,) > 0 where trimesh missed the closest triangle
+    wrong = excess > 1e-9 * diag
+    sub = np.random.default_rng(SEED).choice(len(q), BRUTE_QUERIES, replace=False)
+    brute = brute_closest_distance(src.vertices, faces, q[sub])
+    ours_err = float(np.abs(dist[sub] - brute).max())
+    rows.append((f"closest points {len(q)} (tree + query)", t_ours,
+                 "trimesh.proximity.closest_point" + (" (4096, scaled)" if quick else ""), t_tm, "closest",
+                 f"trimesh wrong for {wrong.mean():.2%} of {n_tm} (max excess {excess.max() / diag:.1e} of the "
+                 f"diagonal); ours vs brute force over all faces on {BRUTE_QUERIES}: max |diff| "
+                 f"{ours_err / diag:.1e} of the diagonal"))
+
+    # --- FPS on the wrap samples
+    start = int(np.random.default_rng(SEED).integers(n))
+    t_ours, idx = best_of(lambda: farthest_point_sampling(q, params.n_anchors, start), 7)
+    p32 = np.ascontiguousarray(q, dtype=np.float32)
+    t_fp, fp_idx = best_of(lambda: fpsample.bucket_fps_kdline_sampling(p32, params.n_anchors, KDLINE_HEIGHT), 7)
+    rows.append((f"FPS {params.n_anchors} of {n}", t_ours, f"fpsample bucket_fps_kdline h={KDLINE_HEIGHT}", t_fp,
+                 "fps", f"every pick farthest (float32): ours {greedy_ok(q, idx)}, fpsample "
+                 f"{greedy_ok(q, fp_idx)}; ours starts at the seeded index: {bool(idx[0] == start)}"))
+    return rows
+
+
+def peer_rows(label, c, src, params, quick) -> list[str]:
+    """Markdown rows of the peer table for one character."""
+    rows = []
+    for stage, ours, peer, tp, kind, note in peers(c, src, params, quick):
+        ratio = ours / tp
+        if kind == "closest":
+            goal, ok = f">= {MIN_CLOSEST_SPEEDUP:g}x faster", tp / ours >= MIN_CLOSEST_SPEEDUP
+            shown = f"{tp / ours:.1f}x faster"
+        elif kind == "fps":
+            goal, ok = f"<= {MAX_FPS_RATIO}x its time", ratio <= MAX_FPS_RATIO
+            shown = f"{ratio:.2f}x its time"
+        else:
+            goal, ok = "no slower", ratio <= MAX_SAMPLING_RATIO
+            shown = f"{ratio:.3f}x its time"
+        rows.append(f"| {label} | {stage} | {ours * 1e3:.1f} | {peer} | {tp * 1e3:.1f} | {shown} | {goal}: "
+                    f"{verdict(ok)} | {note} |")
+    return rows
+
+
+def verdict(ok: bool) -> str:
+    return "**met**" if ok else "**MISSED**"
+
+
+def bench_character(label, c, poses, how, params) -> tuple[list[str], list[str], object]:
+    """Markdown rows of the stage table and the target table, and the best run's Source."""
+    skinner = Skinner(c, params.skinning)
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="bench-pair-") as tmp:
+        run_source(skinner, poses, params, Path(tmp))  # warm-up: imports, first-touch allocations
+        for _ in range(REPS):
+            runs.append(run_source(skinner, poses, params, Path(tmp)))
+    rss = peak_rss_mb()
+    best = min(runs, key=lambda r: r["total"])
+    totals = sorted(r["total"] for r in runs)
+    s, t = best["source"], best["targets"]
+    k = N_TARGETS
+
+    stage_rows = [f"| {label} | source: {name} | {s.get(name, 0.0) * 1e3:.1f} | {s.get(name, 0.0) / k * 1e3:.1f} |"
+                  for name in PER_SOURCE]
+    stage_rows += [f"| {label} | targets: {name} | {t.get(name, 0.0) * 1e3:.1f} | {t.get(name, 0.0) / k * 1e3:.1f} |"
+                   for name in PER_TARGET]
+    stage_rows.append(f"| {label} | shard write ({k} records, {best['bytes'] / 1e6:.1f} MB) | "
+                      f"{best['write'] * 1e3:.1f} | {best['write'] / k * 1e3:.1f} |")
+
+    rest = (sum(s.values()) - s.get("wrap", 0.0) + sum(t.values())) / k
+    rate = k / best["total"]
+    target_rows = [
+        f"| {label} | everything but the wrap, per pair | {rest:.3f} s | <= {MAX_REST_S} s | "
+        f"{verdict(rest <= MAX_REST_S)} |",
+        f"| {label} | pairs/s/core incl. wrap + shard write | {rate:.2f} (wrap {s.get('wrap', 0.0):.3f} s per "
+        f"source, {len(best['src'].wrap_faces)} faces; totals {', '.join(f'{x:.2f}' for x in totals)} s) | "
+        f">= {MIN_PAIRS_PER_S} | {verdict(rate >= MIN_PAIRS_PER_S)} |",
+        f"| {label} | peak RSS (process so far) | {rss:.0f} MiB | <= {MAX_RSS_MB:.0f} MiB | "
+        f"{verdict(rss <= MAX_RSS_MB)} |",
+    ]
+
+    print(f"{label}: poses from {how}; best total {best['total']:.3f} s", flush=True)
+    return stage_rows, target_rows, best["src"]
+
+
+def main(argv: list[str]) -> int:
+    quick = "--quick" in argv
+    cpu = pin_one_core()
+    params = PairParams()
+    stage_rows, target_rows, hows, done = [], [], [], []
+    for label, c, poses, how in load_inputs():  # the pipeline first: its RSS without the peers'
+        a, b, src = bench_character(label, c, poses, how, params)
+        stage_rows += a
+        target_rows += b
+        hows.append(f"{label}: {how}")
+        done.append((label, c, src))
+    peers_md = [row for label, c, src in done for row in peer_rows(label, c, src, params, quick)]
+    load = os.getloadavg()
+    body = "\n".join([
+        f"One source + {N_TARGETS} targets per character, {params.n_points} points, {params.n_anchors} anchors, "
+        f"{params.n_completion} completion, alpha {params.alpha}, offset {params.offset}, {params.skinning}; "
+        f"pinned to CPU {cpu} with 1 BLAS/OpenMP thread; best of {REPS} after a warm-up (all stages from that "
+        f"run). Poses: {'; '.join(hows)}. Load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}.",
+        "",
+        "| character | stage | ms (whole source, 4 targets) | ms per pair |",
+        "|---|---|---|---|",
+        *stage_rows,
+        "",
+        "Source stages run once per source and are shared by its targets (per pair = / "
+        f"{N_TARGETS}); `targets: target` is bone rigid motion, anchor transfer, normalization and "
+        "the completion FPS. Character load and retargeting happen once per shard and are not counted.",
+        "",
+        "| character | target (issue 5) | measured | target | verdict |",
+        "|---|---|---|---|---|",
+        *target_rows,
+        "",
+        "Peers on the same inputs (the best run's source wrap, posed meshes and wrap samples):",
+        "",
+        "| character | stage | ours (ms) | peer | peer (ms) | ours vs peer | target | exactness |",
+        "|---|---|---|---|---|---|---|---|",
+        *peers_md,
+        "",
+        "trimesh ties closest-point candidates within an absolute 1e-8, so its error rate depends on the "
+        "units: these meshes are in metres as `load_character` returns them (Xbot 1.81 m); "
+        "bench/pair_stages.py measures trimesh's own 1.8 cm load of Xbot. FPS exactness: every pick attains the "
+        "float32 maximum distance to the picks before it (fpsample starts from its own index).",
+    ])
+    write_section("pair", body, "python bench/pair.py" + (" --quick" if quick else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
