@@ -38,7 +38,7 @@ import hashlib
 import json
 import os
 import tomllib
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -486,9 +486,3 @@ def cmd_plan(args) -> int:
     print(f"  total: {total} pairs, ~{total * per_pair / 2**20:.1f} MiB ({per_pair / 2**20:.2f} MiB per pair)")
     return 0
 
-
-def manifest_summary(m: Manifest) -> dict:
-    """JSON-able view of the validated manifest (stored in shard metadata)."""
-    d = asdict(m)
-    d["path"] = str(m.path)
-    return d

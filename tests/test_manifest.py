@@ -95,3 +95,19 @@ pairs_per_shard = 5
     for sh in a.shards:  # a source is never split across shards; shards hold <= pairs_per_shard
         assert len(sh.pair_ids) <= 5 or len(sh.sources) == 1
     assert a.manifest_hash == b.manifest_hash
+
+
+def test_explicit_pairs_are_checked(tmp_path, monkeypatch):
+    monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
+    plan = make_plan(load_manifest(write(tmp_path, BASE)))
+    p = plan.pairs()[0]
+    entry = (f'{{ pair_id = "{p.pair_id}", split = "{p.split}", character = "{p.character}", '
+             f'source = {{ motion = "{p.source.motion}", frame = {p.source.frame} }}, '
+             f'target = {{ motion = "{p.target.motion}", frame = {p.target.frame} }}, target_index = {p.target_index} }}')
+    ok = make_plan(load_manifest(write(tmp_path, BASE + f"[pairs]\nexplicit = [{entry}]\n", "ok.toml")))
+    assert [x.pair_id for x in ok.pairs()] == [p.pair_id]
+    bad = entry.replace(f"target_index = {p.target_index}", f"target_index = {p.target_index + 7}")
+    with pytest.raises(ConfigError, match=r"pairs.explicit\[0\].pair_id .* does not match its fields"):
+        make_plan(load_manifest(write(tmp_path, BASE + f"[pairs]\nexplicit = [{bad}]\n", "bad.toml")))
+    with pytest.raises(ConfigError, match=r"pairs.explicit\[0\] must be"):
+        make_plan(load_manifest(write(tmp_path, BASE + "[pairs]\nexplicit = [{ pair_id = \"x\" }]\n", "b2.toml")))
