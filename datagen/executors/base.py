@@ -174,9 +174,7 @@ def cmd_build(args) -> int:
     if args.scheduler and args.backend != "dask":
         raise ConfigError("--scheduler needs --backend dask")
     plan = make_plan(load_manifest(args.manifest))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    return build(plan, out, jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
+    return build(plan, Path(args.out), jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
                  pair_timeout=args.pair_timeout, force=args.force, quiet=args.quiet,
                  progress_cls=Progress, summary=summary_table)
 
@@ -189,6 +187,7 @@ def build(plan, out: Path, jobs: int = 1, backend: str = "local", scheduler: str
 
     for tmp in temp_files(out):  # leftovers of a killed run: never visible as shards
         tmp.unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     build_json = out / "build.json"  # what built this folder (the audit reads it)
     tmp = build_json.with_name(".build.json.tmp")
     tmp.write_text(json.dumps({"manifest": str(plan.manifest.path), "manifest_hash": plan.manifest_hash}, indent=1))

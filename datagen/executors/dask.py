@@ -18,8 +18,24 @@ from __future__ import annotations
 from .base import ShardResult, ShardTask, completed_result, run_for_shard
 
 
+# Our tasks babysit shard subprocesses, so on the LocalCluster we start, Dask's statistical
+# profiler (a 10 ms sampler in every worker), work stealing and a frequent system monitor only
+# take CPU from the shards; forked workers skip re-importing everything.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.multiprocessing-method": "fork",
+    "distributed.worker.profile.enabled": False,
+    "distributed.scheduler.work-stealing": False,
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.tick.interval": "1s",
+    # the same environment as the local engine (Dask would set MALLOC_TRIM_THRESHOLD_ and one
+    # BLAS thread in its workers, which the shard processes inherit: about 5 % slower here)
+    "distributed.nanny.pre-spawn-environ": {},
+}
+
+
 def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1, on_result=None
              ) -> list[ShardResult]:
+    import dask
     from dask.distributed import Client, LocalCluster, as_completed
 
     results, todo = [], []
@@ -30,21 +46,30 @@ def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1
             on_result(done)
     if not todo:
         return results
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
-    try:
-        futures = client.map(run_for_shard, todo, pure=False, key=[f"shard-{t.name}" for t in todo])
-        for fut in as_completed(futures):
-            r = fut.result()
-            results.append(r)
-            if on_result:
-                on_result(r)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    with dask.config.set({} if scheduler else LOCAL_CLUSTER_CONFIG):
+        cluster = None if scheduler else LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                                                     dashboard_address=None)
+        client = Client(scheduler or cluster)
+        try:
+            # a greedy queue, as a process pool does: one shard per worker thread in flight, the
+            # next submitted when one finishes (Dask would otherwise assign every shard up front,
+            # and it cannot know their durations)
+            slots = max(1, sum(w["nthreads"] for w in client.scheduler_info()["workers"].values()))
+            queue = list(todo)
+
+            def submit(t):
+                return client.submit(run_for_shard, t, pure=False, key=f"shard-{t.name}")
+
+            running = as_completed([submit(queue.pop(0)) for _ in range(min(slots, len(queue)))])
+            for fut in running:
+                r = fut.result()
+                results.append(r)
+                if on_result:
+                    on_result(r)
+                if queue:
+                    running.add(submit(queue.pop(0)))
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
     return results
