@@ -1,10 +1,9 @@
 """``datagen build`` scaling: pairs per second with 1 and 2 local workers and a 2-worker Dask
 LocalCluster, byte identity of their outputs, and peak RSS per worker.
 
-Manifests: ``manifests/demo.toml`` (36 pairs in 3 shards of 4, 16 and 16) and a larger variant
-written to a temporary folder (the demo with 4 procedural characters, 4 source frames and 4
-targets per source: 112 pairs in 8 shards), because the demo's uneven 3 shards cap 2 workers
-at 36/20 = 1.8x before any start-up cost. Each build is the real command line
+Manifests: ``manifests/demo.toml`` (50 pairs in 7 shards of up to 8) and a larger variant
+written to a temporary folder (the demo with up to 4 source frames per clip instead of 2),
+to show how the fixed costs (start-up, planning, the engine's start) amortize. Each build is the real command line
 (``datagen build MANIFEST --out FRESH_TMP_DIR ... --quiet``) in a subprocess; ``DATAGEN_CACHE``
 points at a temporary cache that ``datagen plan`` fills first, so the procedural characters and
 clips are generated once, before any timing. Configurations run alternately ``--reps`` times
@@ -57,8 +56,6 @@ CONFIGS = (  # label, extra build arguments
 )
 # the larger variant: (demo line, replacement); each must match exactly once
 LARGE_EDITS = (
-    ("procedural = { count = 3, seed = 0 }", "procedural = { count = 4, seed = 0 }"),
-    ("targets_per_source = 2", "targets_per_source = 4"),
     ('source_frames = { mode = "stride", count = 2, stride = 20, start = 5 }',
      'source_frames = { mode = "stride", count = 4, stride = 20, start = 5 }'),
 )
@@ -303,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         env = dict(os.environ, **{CACHE_ENV: str(scratch / "cache")})
         manifests = [("demo.toml", DEMO)]
         if not args.demo_only:
-            manifests.append(("demo x4 variant", large_manifest(scratch)))
+            manifests.append(("demo x2 variant", large_manifest(scratch)))
         for name, path in manifests:
             r, t = bench_manifest(name, path, args.reps, env, scratch, args.quiet_wait)
             rows += r
