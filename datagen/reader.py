@@ -123,7 +123,9 @@ class _Shards:
         pf = self._files.get(shard)
         if pf is None:
             pf = self._files[shard] = pq.ParquetFile(self.paths[shard])
-        table = pf.read_row_group(group, columns=self.columns)
+        # in a DataLoader worker the workers are the parallelism: Arrow's thread pool would only
+        # oversubscribe the cores
+        table = pf.read_row_group(group, columns=self.columns, use_threads=get_worker_info() is None)
         return self.to_samples(table)
 
     def to_samples(self, table: pa.Table) -> list[dict]:
