@@ -32,6 +32,7 @@ from datagen.assets.motion import Motion
 from datagen.constants import MAX_ASSET_BYTES, MAX_BVH_FRAMES
 from datagen.errors import MotionError
 from datagen.geometry.transforms import quat_to_matrix
+from datagen.geometry.skinning import joint_depths
 
 # A clip may hold at most this many (frame, joint) samples: the arrays are allocated from
 # the header, and frames x joints is not bounded by the file size alone (zero-channel joints).
@@ -363,17 +364,6 @@ def euler_to_quat_fast(angles_deg: np.ndarray, order: str) -> np.ndarray:
 # ------------------------------------------------------------------------------------------
 # forward kinematics
 # ------------------------------------------------------------------------------------------
-
-def joint_depths(parents: np.ndarray) -> np.ndarray:
-    """parents : (k,) int, topologically ordered, -1 for roots -> (k,) int64 depth (roots 0)."""
-    parents = np.asarray(parents)
-    depth = np.zeros(len(parents), dtype=np.int64)
-    for j, p in enumerate(parents):
-        if p >= j:
-            raise ValueError(f"parents must be topologically ordered: joint {j} has parent {p}")
-        depth[j] = 0 if p < 0 else depth[p] + 1
-    return depth
-
 
 def _quat_to_matrix_kt(q: np.ndarray) -> np.ndarray:
     """q : (t, k, 4) w first -> rotation matrices laid out (k, 3, 3, t) for the FK loop."""

@@ -44,7 +44,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from datagen.assets.bvh import chain_fk, joint_depths
+from datagen.assets.bvh import chain_fk
+from datagen.geometry.skinning import joint_depths
 from datagen.assets.character import Character
 from datagen.assets.motion import Motion, Pose
 from datagen.assets.skeleton_maps import detect_convention, to_canonical
