@@ -149,17 +149,18 @@ class _Shards:
                     dtype = np.float32 if v.dtype == np.float16 and not self.keep_float16 else v.dtype
                     samples[r][name] = torch.from_numpy(np.array(v, dtype=dtype))
                 continue
-            # in a DataLoader worker, one copy per row into ONE buffer: the row's tensors share a
-            # single storage, so the worker moves one shared-memory segment per sample instead of
-            # one per field
+            # in a DataLoader worker, one copy per row into ONE shared-memory buffer: the row's
+            # tensors share a single storage, so the worker hands over one segment per sample
+            # instead of copying one per field
             parts = []
             for name, col in arrays:
                 v = np.asarray(col[r])
                 dtype = np.float32 if v.dtype == np.float16 and not self.keep_float16 else v.dtype
                 parts.append((name, v, np.dtype(dtype)))
             offsets = np.cumsum([0] + [-(-v.size * dt.itemsize // 8) * 8 for _, v, dt in parts])  # 8-aligned
-            buf = np.empty(int(offsets[-1]), dtype=np.uint8)
-            storage = torch.from_numpy(buf)
+            # allocated in shared memory already: handing it to the consumer copies nothing more
+            storage = torch.empty(int(offsets[-1]), dtype=torch.uint8).share_memory_()
+            buf = storage.numpy()
             for (name, v, dt), off in zip(parts, offsets[:-1]):
                 nbytes = v.size * dt.itemsize
                 dst = buf[off:off + nbytes].view(dt).reshape(v.shape)
