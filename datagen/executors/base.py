@@ -96,11 +96,14 @@ def run_for_shard(task: ShardTask) -> ShardResult:
     journal = journal_file(task)
     journal.parent.mkdir(parents=True, exist_ok=True)
     task_file = task.work_file(".task.json")
+    out_file, err_file = task.work_file(".stdout"), task.work_file(".stderr")
     for _ in range(MAX_ATTEMPTS):
         journal.write_text("")
         task_file.write_text(json.dumps(asdict(task)))
-        proc = subprocess.Popen([sys.executable, "-m", "datagen.executors.child", str(task_file)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # the child's output goes to files, not pipes: a chatty child can never block on a full pipe
+        with open(out_file, "wb") as fo, open(err_file, "wb") as fe:
+            proc = subprocess.Popen([sys.executable, "-m", "datagen.executors.child", str(task_file)],
+                                    stdout=fo, stderr=fe)
         started, current = time.monotonic(), None
         while proc.poll() is None:
             time.sleep(POLL_SECONDS)
@@ -114,14 +117,14 @@ def run_for_shard(task: ShardTask) -> ShardResult:
                          f"exceeded --pair-timeout {task.pair_timeout:g} s")
                 break
         else:
-            out, err = proc.communicate()
+            out, err = out_file.read_text(errors="replace"), err_file.read_text(errors="replace")
             if proc.returncode == 0:
                 result = ShardResult(**json.loads(out.strip().splitlines()[-1]))
-                task_file.unlink(missing_ok=True)
-                journal.unlink(missing_ok=True)
+                for f in (task_file, journal, out_file, err_file):
+                    f.unlink(missing_ok=True)
                 return result
             lines = journal.read_text().splitlines()
-            if not lines:  # died before any pair: not a pair's fault
+            if not lines or lines[-1].startswith("fatal"):  # not a pair's fault (bad install, disk full, ...)
                 raise RuntimeError(f"shard {task.name}: worker failed (exit {proc.returncode}): {err.strip()[-2000:]}")
             _exclude(task, lines[-1], "crash", "WorkerCrash",
                      f"worker process died (exit {proc.returncode}) while building it")

@@ -4,9 +4,9 @@ Builds one shard: loads the characters and clips it needs, retargets, synthesize
 (source work once per source), writes the shard atomically, then its failures file and its
 completion marker, and prints a ShardResult as one JSON line. Before each source and pair it
 appends ``source <id>`` / ``pair <id>`` to the journal, so the parent can attribute a crash or a
-hang. A test-only failpoint, ``DATAGEN_FAILPOINT="<pair id>=crash;<pair id>=hang"`` in the
-environment of ``datagen build`` (carried to every worker in the task), makes the named pairs kill
-the process (SIGSEGV) or hang.
+hang; an error of the shard itself (writing it, say) appends ``fatal``. A test-only failpoint,
+``DATAGEN_FAILPOINT="<pair id>=crash;<pair id>=hang"`` in the environment of ``datagen build``
+(carried to every worker in the task), makes the named pairs kill the process (SIGSEGV) or hang.
 """
 
 from __future__ import annotations
@@ -114,7 +114,12 @@ def main(argv: list[str]) -> int:
     from .base import ShardTask, journal_file
 
     task = ShardTask(**json.loads(open(argv[0]).read()))
-    result = build_shard(task, _Journal(journal_file(task)))
+    journal = _Journal(journal_file(task))
+    try:
+        result = build_shard(task, journal)
+    except BaseException:  # per-pair errors are caught inside: this one is the shard's own
+        journal.mark("fatal")
+        raise
     sys.stdout.write(json.dumps(result) + "\n")
     return 0
 
