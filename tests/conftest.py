@@ -21,18 +21,18 @@ def realdata_file(name: str) -> Path:
         p = folder / name
         if p.exists():
             return p
-    pytest.skip(f"../shared/realdata has no {name} (real-data tests run only beside a shared/ checkout)")
+    pytest.skip(reason=f"../shared/realdata has no {name} (real-data tests run only beside a shared/ checkout)")
 
 
 @pytest.fixture
 def realdata() -> Path:
     if not REALDATA.is_dir():
-        pytest.skip("../shared/realdata is absent (real-data tests run only beside a shared/ checkout)")
+        pytest.skip(reason="../shared/realdata is absent (real-data tests run only beside a shared/ checkout)")
     return REALDATA
 
 
 @pytest.fixture
 def oracle() -> Path:
     if not (ORACLE / "index.json").exists():
-        pytest.skip("../shared/oracle is absent (Blender reference tests need it)")
+        pytest.skip(reason="../shared/oracle is absent (Blender reference tests need it)")
     return ORACLE

@@ -326,11 +326,11 @@ def _chromium() -> str:
             subprocess.run(["apt-get", "install", "-y", "chromium"], check=True, capture_output=True, env=env,
                            timeout=600)
         except (subprocess.SubprocessError, OSError) as e:
-            pytest.skip(f"chromium is missing and could not be installed with apt-get: {e}")
+            pytest.skip(reason=f"chromium is missing and could not be installed with apt-get: {e}")
         path = shutil.which("chromium")
         if path:
             return path
-    pytest.skip("chromium is missing and cannot be installed here (needs root and apt-get)")
+    pytest.skip(reason="chromium is missing and cannot be installed here (needs root and apt-get)")
 
 
 def test_report_renders_in_headless_chromium(tiny, tmp_path):

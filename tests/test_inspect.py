@@ -41,7 +41,7 @@ def run_json(capsys, path) -> dict:
 @pytest.mark.parametrize("name", sorted(JOINTS))
 def test_character_counts_match_sources(capsys, name):
     if not (CHARACTERS / name).exists():
-        pytest.skip(f"../shared/realdata has no {name} (real-data tests run only beside a shared/ checkout)")
+        pytest.skip(reason=f"../shared/realdata has no {name} (real-data tests run only beside a shared/ checkout)")
     row = sources_rows("Characters")[name]
     v, f = (int(x) for x in re.findall(r"\d+", row["Vertices / tris"])[:2])
     d = run_json(capsys, CHARACTERS / name)
@@ -54,7 +54,7 @@ def test_character_counts_match_sources(capsys, name):
 def test_motion_counts_match_sources(capsys):
     pytest.importorskip("datagen.assets.bvh", reason="the BVH reader (datagen.assets.bvh) is not there yet")
     if not MOTIONS.is_dir():
-        pytest.skip("../shared/realdata is absent (real-data tests run only beside a shared/ checkout)")
+        pytest.skip(reason="../shared/realdata is absent (real-data tests run only beside a shared/ checkout)")
     rows = sources_rows("Motions")
     assert rows
     for name, row in rows.items():

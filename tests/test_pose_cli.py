@@ -91,11 +91,11 @@ def test_vertex_normals_point_outward():
 # ------------------------------------------------------------------------------------------
 def _oracle_case(name="Fox"):
     if not (ORACLE / "index.json").exists():
-        pytest.skip("../shared/oracle is absent (Blender references)")
+        pytest.skip(reason="../shared/oracle is absent (Blender references)")
     for e in json.loads((ORACLE / "index.json").read_text()):
         if e["character"].startswith(name):
             return e
-    pytest.skip(f"../shared/oracle/index.json has no {name} case")
+    pytest.skip(reason=f"../shared/oracle/index.json has no {name} case")
 
 
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
@@ -145,7 +145,7 @@ needs_retarget = pytest.mark.skipif(
 def test_pose_command_from_motion(tmp_path, capsys):
     char, bvh = CHARACTERS / "delfem2_rig_transfer_from_bvh.glb", MOTIONS / "cmu_walk_delfem2.bvh"
     if not (char.exists() and bvh.exists()):
-        pytest.skip("../shared/realdata lacks delfem2_rig_transfer_from_bvh.glb or cmu_walk_delfem2.bvh")
+        pytest.skip(reason="../shared/realdata lacks delfem2_rig_transfer_from_bvh.glb or cmu_walk_delfem2.bvh")
     out = tmp_path / "walk.npz"
     assert main(["pose", str(char), "--motion", str(bvh), "--frame", "40", "--skinning", "dqs", "-o", str(out)]) == 0
     v = np.load(out)["vertices"]

@@ -406,7 +406,7 @@ def test_blender_oracle(entry):
 def _synthetic(name, pose):
     d = ORACLE / "synthetic"
     if not (d / f"{name}.glb").exists():
-        pytest.skip("../shared/oracle/synthetic is absent (Blender references)")
+        pytest.skip(reason="../shared/oracle/synthetic is absent (Blender references)")
     c, mats = _pose_case(d / f"{name}.glb", d / f"{pose}.json")
     ref = np.load(d / f"{name}_{pose}_blender.npz")
     n, valid = len(ref["lbs"]), ref["valid"]
