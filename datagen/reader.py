@@ -1,4 +1,5 @@
-"""The trainer-facing reader: PyTorch datasets over a shard folder (the only module that imports torch).
+"""The trainer-facing reader: PyTorch datasets over a shard folder (with ``worker_shm``, the only
+modules that import torch).
 
 One sample is a dict, column -> value (only the ``columns`` asked for):
 
@@ -12,9 +13,13 @@ One sample is a dict, column -> value (only the ``columns`` asked for):
 - strings -> str; ints / floats -> 0-d tensors (int32 / float64).
 
 ``collate`` stacks fixed-shape fields into a leading batch axis and keeps joint fields and
-strings as lists (k differs between characters). With DataLoader workers, batch in the workers
-(``batch_size=B, collate_fn=collate``): the batch is stacked straight into shared memory, one
-segment per field, instead of one per tensor per sample.
+strings as lists (k differs between characters).
+
+With DataLoader workers, each sample (or, with ``batch_size=B, collate_fn=collate``, each batch)
+is written once into a shared-memory segment that the worker reuses once the consumer has dropped
+the tensors (``worker_shm``): the consumer maps each segment once and no fresh pages are touched in
+steady state. Consumer-side tensors are views of that memory: keep them as long as needed (the
+segment is not reused while any of them is alive), or copy them if kept for long.
 
 Splitting: the work unit is one Parquet row group (``writer.ROW_GROUP_ROWS`` rows). Per epoch the
 units are permuted (``seed``, ``epoch``) and dealt round-robin to ``world_size * num_workers``
@@ -29,14 +34,16 @@ from __future__ import annotations
 
 import bisect
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
-from torch.utils.data import Dataset, IterableDataset, default_collate, get_worker_info
+from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
+from . import worker_shm
 from .record import FIELDS
 from .shards.schema import column_to_numpy
 from .shards.writer import FAILURES_NAME, INDEX_NAME, read_index
@@ -115,8 +122,8 @@ class _Shards:
     def num_rows(self) -> int:
         return sum(u[2] for u in self.units)
 
-    def read_unit(self, u: int) -> list[dict]:
-        """The samples of unit ``u`` (one row group), in file order; each owns its memory."""
+    def read_table(self, u: int) -> pa.Table:
+        """Row group ``u`` (the selected columns) as decoded by Arrow."""
         if self._pid != os.getpid():
             self._files, self._pid = {}, os.getpid()
         shard, group, _ = self.units[u]
@@ -125,53 +132,52 @@ class _Shards:
             pf = self._files[shard] = pq.ParquetFile(self.paths[shard])
         # in a DataLoader worker the workers are the parallelism: Arrow's thread pool would only
         # oversubscribe the cores
-        table = pf.read_row_group(group, columns=self.columns, use_threads=get_worker_info() is None)
-        return self.to_samples(table)
+        return pf.read_row_group(group, columns=self.columns, use_threads=get_worker_info() is None)
+
+    def read_unit(self, u: int) -> list[dict]:
+        """The samples of unit ``u`` (one row group), in file order; each owns its memory."""
+        return self.to_samples(self.read_table(u))
+
+    def iter_units(self, units: list[int]):
+        """``read_unit`` of each of ``units`` in turn, the next row group decoded by a background
+        thread (Arrow releases the GIL) while the current one is converted and consumed."""
+        if not units:
+            return
+        if get_worker_info() is not None:  # the workers are the parallelism
+            for u in units:
+                yield self.read_unit(u)
+            return
+        with ThreadPoolExecutor(1, thread_name_prefix="datagen-read-ahead") as pool:
+            ahead = pool.submit(self.read_table, units[0])
+            for nxt in [*units[1:], None]:
+                table = ahead.result()
+                if nxt is not None:
+                    ahead = pool.submit(self.read_table, nxt)
+                yield self.to_samples(table)
 
     def to_samples(self, table: pa.Table) -> list[dict]:
-        rows = table.num_rows
-        samples = [{} for _ in range(rows)]
-        arrays: list[tuple[str, np.ndarray]] = []  # (name, (rows, ...) column) of the array-valued fields
-        for name in self.columns:
-            col = column_to_numpy(table.column(name), self.fields[name])
-            if isinstance(col, np.ndarray) and col.ndim > 1 or isinstance(col, list) and col \
-                    and isinstance(col[0], np.ndarray):
-                arrays.append((name, col))
-            else:
-                for r in range(rows):
-                    v = col[r]
-                    samples[r][name] = torch.from_numpy(np.array(v)) if isinstance(v, np.generic) else v
-        in_worker = get_worker_info() is not None
-        for r in range(rows):
-            if not in_worker:  # one copy per field: the tensors own writable memory
-                for name, col in arrays:
-                    v = np.asarray(col[r])
-                    dtype = np.float32 if v.dtype == np.float16 and not self.keep_float16 else v.dtype
-                    samples[r][name] = torch.from_numpy(np.array(v, dtype=dtype))
-                continue
-            # in a DataLoader worker, one copy per row into ONE shared-memory buffer: the row's
-            # tensors share a single storage, so the worker hands over one segment per sample
-            # instead of copying one per field
-            parts = []
-            for name, col in arrays:
-                v = np.asarray(col[r])
-                dtype = np.float32 if v.dtype == np.float16 and not self.keep_float16 else v.dtype
-                parts.append((name, v, np.dtype(dtype)))
-            offsets = np.cumsum([0] + [-(-v.size * dt.itemsize // 8) * 8 for _, v, dt in parts])  # 8-aligned
-            # allocated in shared memory already: handing it to the consumer copies nothing more
-            storage = torch.empty(int(offsets[-1]), dtype=torch.uint8).share_memory_()
-            buf = storage.numpy()
-            for (name, v, dt), off in zip(parts, offsets[:-1]):
-                nbytes = v.size * dt.itemsize
-                dst = buf[off:off + nbytes].view(dt).reshape(v.shape)
-                dst[...] = v
-                samples[r][name] = storage[off:off + nbytes].view(_TORCH_DTYPES[dt]).view(v.shape)
+        """One sample per row; each owns its memory (in a DataLoader worker: one pooled
+        shared-memory segment per sample, see ``worker_shm``)."""
+        cols = {name: column_to_numpy(table.column(name), self.fields[name]) for name in self.columns}
+        cast = {} if self.keep_float16 else {np.dtype(np.float16): np.dtype(np.float32)}
+        samples = []
+        for r in range(table.num_rows):
+            row = {name: col[r] for name, col in cols.items()}  # numpy views of the Arrow buffers
+            shared = worker_shm.share(row, cast)
+            samples.append(shared if shared is not row else _owned(row, cast))
         return samples
 
 
-_TORCH_DTYPES = {np.dtype(k): v for k, v in {
-    np.float16: torch.float16, np.float32: torch.float32, np.float64: torch.float64,
-    np.int32: torch.int32, np.int64: torch.int64, np.int16: torch.int16, np.uint8: torch.uint8}.items()}
+def _owned(row: dict, cast: dict) -> dict:
+    """``row`` with arrays and numpy scalars as tensors that own writable memory (one copy)."""
+    out = {}
+    for name, v in row.items():
+        if isinstance(v, (np.ndarray, np.generic)):
+            own = np.empty(np.shape(v), cast.get(v.dtype, v.dtype))
+            worker_shm.copy_into(own, np.asarray(v))
+            v = torch.from_numpy(own)
+        out[name] = v
+    return out
 
 
 def _rank_world(rank: int | None, world_size: int | None) -> tuple[int, int]:
@@ -244,13 +250,13 @@ class PairDataset(IterableDataset):
         consumer = self.rank * workers + worker
         units = self.units_for(consumer, consumers)
         if not self.shuffle:
-            for u in units:
-                yield from self._shards.read_unit(u)
+            for samples in self._shards.iter_units(units):
+                yield from samples
             return
         rng = np.random.default_rng([self.seed, self.epoch, consumer, consumers])
         buf: list[dict] = []
-        for u in units:
-            for s in self._shards.read_unit(u):
+        for samples in self._shards.iter_units(units):
+            for s in samples:
                 if len(buf) < self.buffer_size:
                     buf.append(s)
                     continue
@@ -303,12 +309,16 @@ class PairMapDataset(Dataset):
                 self._cache.pop(next(iter(self._cache)))
             self._cache[u] = rows
         s = rows[i - self._starts[u]]
+        shared = worker_shm.share(s)  # in a DataLoader worker: a copy in a pooled segment
+        if shared is not s:
+            return shared
         return {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in s.items()}
 
 
 def collate(batch: list[dict]) -> dict:
     """Batch samples: fixed-shape fields (and scalars) stacked to (B, ...) tensors; joint fields,
-    strings and ``bone_names`` kept as lists of length B."""
+    strings and ``bone_names`` kept as lists of length B. In a DataLoader worker the whole batch is
+    written into one pooled shared-memory segment (``worker_shm``)."""
     if not batch:
         raise ValueError("collate of an empty batch")
     out = {}
@@ -316,7 +326,9 @@ def collate(batch: list[dict]) -> dict:
         vals = [b[key] for b in batch]
         kind = FIELDS[key].kind if key in FIELDS else None
         stackable = (kind != "joint" and all(isinstance(v, torch.Tensor) for v in vals)
-                     and all(v.shape == vals[0].shape for v in vals))
-        # default_collate stacks straight into shared memory when called in a worker
-        out[key] = default_collate(vals) if stackable else vals
-    return out
+                     and all(v.shape == vals[0].shape and v.dtype == vals[0].dtype for v in vals))
+        out[key] = worker_shm.Stack(vals) if stackable else vals
+    shared = worker_shm.share(out)
+    if shared is not out:
+        return shared
+    return {k: torch.stack(v) if isinstance(v, worker_shm.Stack) else v for k, v in out.items()}

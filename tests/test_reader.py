@@ -207,3 +207,59 @@ def test_map_dataset(shards32):
                         generator=torch.Generator().manual_seed(0))
     got = [p for b in loader for p in b["pair_id"]]
     assert sorted(got) == sorted(ids["train"])
+
+
+@pytest.mark.parametrize("storage", ["float32", "float16"])
+def test_worker_samples_survive_segment_reuse(shards32, shards16, storage):
+    """Held samples keep their values while the workers reuse the segments of dropped ones."""
+    from datagen import worker_shm
+
+    root, ids = shards32 if storage == "float32" else shards16
+    ds = PairDataset(root, split="train", seed=3, buffer_size=2)
+    loader = DataLoader(ds, batch_size=None, num_workers=2, persistent_workers=True)
+    before = set(worker_shm._MAPS)
+    kept, seen = {}, 0
+    for epoch in range(3):
+        ds.set_epoch(epoch)
+        for i, s in enumerate(loader):
+            seen += 1
+            if epoch == 0 and i % 2 == 0:
+                kept[s["pair_id"]] = s
+    assert seen == 3 * len(ids["train"]) and len(kept) == (len(ids["train"]) + 1) // 2
+    tables = {i: pq.read_table(root / "train" / shard_name(i)) for i in range(len(TRAIN_ROWS))}
+    starts = np.cumsum([0, *TRAIN_ROWS])
+    for pid, s in kept.items():
+        i = ids["train"].index(pid)
+        shard = int(np.searchsorted(starts, i, side="right") - 1)
+        ref = row_to_arrays(tables[shard], i - int(starts[shard]))
+        for name in ("source_points", "target_anchors", "bone_rigid", "to_asset", "anchor_idx", "source_bones"):
+            assert s[name].dtype == (torch.float64 if name == "to_asset" else torch.int32 if name == "anchor_idx"
+                                     else torch.float32), name
+            np.testing.assert_array_equal(s[name].numpy(), ref[name].astype(s[name].numpy().dtype), err_msg=name)
+        assert s["bone_names"] == ref["bone_names"] and int(s["source_frame"]) == ref["source_frame"]
+    if worker_shm.available():
+        used = set(worker_shm._MAPS) - before
+        assert len({t for t, _ in used}) == 2  # one pool per worker
+        assert len(used) < seen  # segments were reused across samples and epochs
+
+
+class _Doubled(torch.utils.data.IterableDataset):
+    """A worker-side transform that replaces a value of each sample."""
+
+    def __init__(self, ds):
+        self.ds = ds
+
+    def __iter__(self):
+        for s in self.ds:
+            s["source_points"] = s["source_points"] * 2
+            yield s
+
+
+def test_worker_side_changes_reach_the_consumer(shards32):
+    root, _ = shards32
+    cols = ["pair_id", "source_points"]
+    want = {s["pair_id"]: s["source_points"] * 2 for s in PairDataset(root, split="train", columns=cols)}
+    got = list(DataLoader(_Doubled(PairDataset(root, split="train", columns=cols)), batch_size=None, num_workers=2))
+    assert len(got) == len(want)
+    for s in got:
+        assert torch.equal(s["source_points"], want[s["pair_id"]])

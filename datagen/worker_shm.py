@@ -1,0 +1,274 @@
+"""Reusable shared-memory segments that carry samples from DataLoader worker processes to the
+consumer (Linux; elsewhere, or with ``DATAGEN_WORKER_SHM=0``, ``share`` returns its input and
+torch's own transport applies).
+
+Why: torch moves every tensor a worker returns into a *fresh* shared-memory segment. Fresh pages
+must be allocated and zeroed by the kernel on first touch, and the file descriptor travels over an
+authenticated socket per storage. At ~2 MB per pair that costs about as much as decoding the pair.
+Here each worker keeps a pool of memfd segments and writes a sample (or a batch) into a free one;
+the consumer maps a segment once (``/proc/<worker>/fd/<fd>``) and keeps the mapping, so steady
+state moves no new pages and sends only a small layout tuple through the queue.
+
+Ownership, two flag bytes at the start of each segment:
+- byte 0, "held by the worker": set when the worker fills the segment, cleared when the
+  worker-side tensors are gone;
+- byte 1, "held by the consumer": set by the worker when the sample is pickled for the queue,
+  cleared by the consumer when the last tensor rebuilt from it is garbage-collected.
+The worker reuses a segment only when both bytes are 0; each byte has one writer at a time.
+
+A ``SharedSample`` behaves as the sample dict inside the worker. If worker-side code replaces its
+values before it is sent, it pickles as a plain dict (torch's transport, correct but slower).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import mmap
+import os
+import sys
+import threading
+import weakref
+
+import numpy as np
+import torch
+from torch.utils.data import get_worker_info
+
+ENV_SWITCH = "DATAGEN_WORKER_SHM"
+HEADER = 64  # flag bytes, then data at a cache-line boundary
+ALIGN = 64  # every array starts at a multiple of this
+MIN_SEGMENT = 1 << 16
+MAX_SEGMENTS = 256  # per worker (one fd each); with all held (e.g. a big shuffle buffer), torch's transport
+CONSUMER_CACHE_BYTES = 1 << 30  # address space of segments the consumer keeps mapped (LRU)
+
+_TORCH = {np.dtype(k): v for k, v in {
+    np.float16: torch.float16, np.float32: torch.float32, np.float64: torch.float64, np.int8: torch.int8,
+    np.int16: torch.int16, np.int32: torch.int32, np.int64: torch.int64, np.uint8: torch.uint8,
+    np.bool_: torch.bool}.items()}
+_NUMPY = {v: k for k, v in _TORCH.items()}
+
+
+class _ReadSource:
+    """A read-only array presented as writable so torch can read it without warning (torch only
+    reads it here)."""
+
+    def __init__(self, a: np.ndarray):
+        self.base = a
+        self.__array_interface__ = dict(a.__array_interface__, data=(a.__array_interface__["data"][0], False))
+
+
+def copy_into(dst: np.ndarray, src: np.ndarray) -> None:
+    """``dst[...] = src``, casting through torch where dtypes differ (float16 -> float32 is ~4x
+    faster there than in numpy)."""
+    if src.dtype == dst.dtype:
+        dst[...] = src
+        return
+    src = np.ascontiguousarray(src)
+    if not src.flags.writeable:
+        src = np.asarray(_ReadSource(src))
+    torch.from_numpy(dst).copy_(torch.from_numpy(src))
+
+
+class Stack(list):
+    """A list of equally shaped tensors/arrays that ``share`` writes as one (len, ...) tensor."""
+
+
+def available() -> bool:
+    """Whether ``share`` packs samples here: Linux with memfd and /proc, not switched off."""
+    return (sys.platform.startswith("linux") and hasattr(os, "memfd_create") and os.path.isdir("/proc/self/fd")
+            and os.environ.get(ENV_SWITCH, "1") != "0")
+
+
+# --- worker side ----------------------------------------------------------------------------
+
+class _Segment:
+    def __init__(self, ident: int, capacity: int):
+        self.id, self.capacity = ident, capacity
+        self.fd = os.memfd_create(f"datagen-sample-{ident}", os.MFD_CLOEXEC)
+        os.ftruncate(self.fd, capacity)  # pages are allocated on first write only
+        self.mm = mmap.mmap(self.fd, capacity)
+        self.flags = np.frombuffer(self.mm, np.uint8, count=2)  # [held by worker, held by consumer]
+
+    @property
+    def free(self) -> bool:
+        return not (self.flags[0] or self.flags[1])
+
+
+class _Pool:
+    def __init__(self):
+        self.pid = os.getpid()
+        self.token = os.urandom(8).hex()  # tells this pool's segments from a reused pid's
+        self.segments: list[_Segment] = []
+
+    def acquire(self, nbytes: int) -> _Segment | None:
+        """The smallest free segment holding ``nbytes`` of data (a new one if none), marked held."""
+        fits = [s for s in self.segments if s.capacity - HEADER >= nbytes and s.free]
+        if fits:
+            seg = min(fits, key=lambda s: s.capacity)
+        elif len(self.segments) < MAX_SEGMENTS:
+            capacity = max(MIN_SEGMENT, 1 << (HEADER + nbytes - 1).bit_length())  # virtual; only used pages cost
+            seg = _Segment(len(self.segments), capacity)
+            self.segments.append(seg)
+        else:
+            return None
+        seg.flags[0] = 1
+        return seg
+
+
+_POOL: _Pool | None = None
+
+
+def _pool() -> _Pool:
+    global _POOL
+    if _POOL is None or _POOL.pid != os.getpid():
+        _POOL = _Pool()
+    return _POOL
+
+
+def _nbytes(shape, dtype: np.dtype) -> int:
+    return -(-math.prod(shape) * dtype.itemsize // ALIGN) * ALIGN
+
+
+def _plan(value, cast: dict, offset: int):
+    """(layout, end offset, [(offset, source, dtype, shape)]) of one value; arrays get data slots."""
+    if isinstance(value, Stack):
+        first = _as_array(value[0])
+        dtype = np.dtype(cast.get(first.dtype, first.dtype))
+        shape = (len(value), *first.shape)
+        return ("t", offset, dtype.str, shape), offset + _nbytes(shape, dtype), [(offset, value, dtype, shape)]
+    if isinstance(value, (torch.Tensor, np.ndarray, np.generic)):
+        arr = _as_array(value)
+        dtype = np.dtype(cast.get(arr.dtype, arr.dtype))
+        return ("t", offset, dtype.str, arr.shape), offset + _nbytes(arr.shape, dtype), [(offset, arr, dtype, arr.shape)]
+    if isinstance(value, list) and any(isinstance(v, (torch.Tensor, np.ndarray, np.generic, list)) for v in value):
+        items, copies = [], []
+        for v in value:
+            lay, offset, c = _plan(v, cast, offset)
+            items.append(lay)
+            copies += c
+        return ("l", items), offset, copies
+    return ("v", value), offset, []
+
+
+def _as_array(value) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu().numpy()
+    return np.asarray(value)
+
+
+def _unpack(layout, holder: memoryview):
+    """The value of ``layout`` with tensors viewing ``holder`` (they keep it alive)."""
+    tag = layout[0]
+    if tag == "t":
+        _, offset, dtype, shape = layout
+        dtype = np.dtype(dtype)
+        count = math.prod(shape)
+        if count == 0:
+            return torch.empty(shape, dtype=_TORCH[dtype])
+        return torch.frombuffer(holder, dtype=_TORCH[dtype], count=count, offset=offset).view(shape)
+    if tag == "l":
+        return [_unpack(item, holder) for item in layout[1]]
+    return layout[1]
+
+
+class SharedSample(dict):
+    """A sample dict whose tensors live in a pooled segment; pickles as a reference to it."""
+
+    def _attach(self, pool: _Pool, seg: _Segment, layout: dict, originals: dict) -> SharedSample:
+        self._pool, self._seg, self._layout, self._originals = pool, seg, layout, originals
+        return self
+
+    def __copy__(self):  # default_convert copies the sample before it is sent
+        return SharedSample(self)._attach(self._pool, self._seg, self._layout, self._originals)
+
+    def __reduce__(self):
+        if os.getpid() != self._pool.pid or self.keys() != self._originals.keys() or \
+                not all(_same(self[k], v) for k, v in self._originals.items()):
+            return dict, (dict(self),)  # changed since it was packed: a plain dict
+        seg = self._seg
+        seg.flags[1] = 1  # the consumer holds it from now until its tensors are collected
+        return _rebuild, (self._pool.token, self._pool.pid, seg.fd, seg.id, seg.capacity, self._layout)
+
+
+def _same(a, b) -> bool:
+    if a is b:
+        return True
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return isinstance(a, (str, int, float)) and type(a) is type(b) and a == b
+
+
+def share(sample: dict, cast: dict | None = None) -> dict:
+    """``sample`` with its arrays copied into one pooled segment, in a DataLoader worker where
+    ``available()``; otherwise ``sample`` itself.
+
+    sample : str -> tensor / ndarray / numpy scalar / ``Stack`` / list of those / other value
+      (strings, lists of strings, python numbers: sent as they are)
+    cast : source dtype -> stored dtype (e.g. {float16: float32}), applied while copying
+    """
+    if get_worker_info() is None or not available():
+        return sample
+    cast = {np.dtype(k): np.dtype(v) for k, v in (cast or {}).items()}
+    layout, copies, end = {}, [], 0
+    for key, value in sample.items():
+        layout[key], end, c = _plan(value, cast, end)
+        copies += c
+    pool = _pool()
+    seg = pool.acquire(end)
+    if seg is None:
+        return sample
+    holder = memoryview(seg.mm)[HEADER:HEADER + end]
+    weakref.finalize(holder, seg.flags.__setitem__, 0, 0)  # worker-side tensors gone -> byte 0 clear
+    data = np.frombuffer(holder, np.uint8)
+    for offset, src, dtype, shape in copies:
+        dst = data[offset:offset + math.prod(shape) * dtype.itemsize].view(dtype).reshape(shape)  # (*shape,)
+        if isinstance(src, Stack):
+            for i, v in enumerate(src):
+                copy_into(dst[i, ...], _as_array(v))
+        else:
+            copy_into(dst, src)
+    del data
+    out = {key: _unpack(lay, holder) for key, lay in layout.items()}
+    return SharedSample(out)._attach(pool, seg, layout, dict(out))
+
+
+# --- consumer side --------------------------------------------------------------------------
+
+_MAPS: collections.OrderedDict = collections.OrderedDict()  # (token, segment id) -> mmap, LRU
+_MAPS_LOCK = threading.Lock()  # pin_memory threads unpickle too
+
+
+def _mapping(token: str, pid: int, fd: int, ident: int, capacity: int) -> mmap.mmap:
+    key = (token, ident)
+    with _MAPS_LOCK:
+        mm = _MAPS.get(key)
+        if mm is not None and len(mm) == capacity:
+            _MAPS.move_to_end(key)
+            return mm
+        path = f"/proc/{pid}/fd/{fd}"
+        try:
+            f = os.open(path, os.O_RDWR | os.O_CLOEXEC)
+        except OSError as e:
+            raise RuntimeError(f"cannot map DataLoader worker {pid}'s sample segment {path} ({e.strerror}); "
+                               f"set {ENV_SWITCH}=0 to use torch's shared-memory transport instead") from e
+        try:
+            mm = mmap.mmap(f, capacity)
+        finally:
+            os.close(f)
+        _MAPS[key] = mm
+        total = sum(len(m) for m in _MAPS.values())
+        while total > CONSUMER_CACHE_BYTES and len(_MAPS) > 1:  # live samples keep their own mapping
+            total -= len(_MAPS.popitem(last=False)[1])
+        return mm
+
+
+def _release(mm: mmap.mmap) -> None:
+    if not mm.closed:
+        mm[1] = 0
+
+
+def _rebuild(token: str, pid: int, fd: int, ident: int, capacity: int, layout: dict) -> dict:
+    mm = _mapping(token, pid, fd, ident, capacity)
+    holder = memoryview(mm)[HEADER:]
+    weakref.finalize(holder, _release, mm)  # last tensor of this sample gone -> byte 1 clear
+    return {key: _unpack(lay, holder) for key, lay in layout.items()}

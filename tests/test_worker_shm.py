@@ -1,0 +1,110 @@
+"""The worker -> consumer shared-memory transport: values survive pickling, the ownership bytes
+gate reuse (a segment is never rewritten while either side holds it), and every fallback."""
+
+from __future__ import annotations
+
+import pickle
+import types
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="the transport needs torch (the [torch] extra)")
+
+from datagen import worker_shm  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not worker_shm.available(), reason="needs Linux memfd and /proc (worker_shm.available())")
+
+
+@pytest.fixture
+def in_worker(monkeypatch):
+    """``share`` behaves as in a DataLoader worker; a fresh pool for this test."""
+    monkeypatch.setattr(worker_shm, "get_worker_info", lambda: types.SimpleNamespace(id=0, num_workers=1))
+    monkeypatch.setattr(worker_shm, "_POOL", None)
+
+
+def _sample(rng):
+    return {
+        "points": rng.standard_normal((50, 6)).astype(np.float16),
+        "rigid": torch.from_numpy(rng.standard_normal((3, 4, 4)).astype(np.float32)),
+        "idx": np.arange(7, dtype=np.int32),
+        "frame": np.int32(12),
+        "bones": [torch.ones(2, 3), torch.zeros(4, 3)],
+        "empty": np.zeros((0, 3), np.float32),
+        "names": ["hips", "spine"],
+        "pair_id": "c|a:0|b:1|lbs",
+    }
+
+
+def _check(got, src, cast_f16):
+    assert isinstance(got["points"], torch.Tensor) and got["points"].shape == (50, 6)
+    assert got["points"].dtype == (torch.float32 if cast_f16 else torch.float16)
+    np.testing.assert_array_equal(got["points"].numpy(), src["points"].astype(got["points"].numpy().dtype))
+    assert torch.equal(got["rigid"], src["rigid"])
+    assert got["idx"].dtype == torch.int32 and got["idx"].tolist() == list(range(7))
+    assert got["frame"].shape == () and int(got["frame"]) == 12
+    assert [b.shape for b in got["bones"]] == [(2, 3), (4, 3)] and torch.equal(got["bones"][0], torch.ones(2, 3))
+    assert got["empty"].shape == (0, 3)
+    assert got["names"] == ["hips", "spine"] and got["pair_id"] == src["pair_id"]
+
+
+def test_outside_a_worker_share_returns_its_input():
+    s = {"x": np.ones(3, np.float32)}
+    assert worker_shm.share(s) is s
+
+
+def test_round_trip_and_ownership(in_worker):
+    src = _sample(np.random.default_rng(0))
+    shared = worker_shm.share(src, {np.float16: np.float32})
+    assert isinstance(shared, worker_shm.SharedSample)
+    _check(shared, src, cast_f16=True)
+    seg = shared._seg
+    assert seg.flags.tolist() == [1, 0]
+    received = pickle.loads(pickle.dumps(shared))  # what the DataLoader queue does
+    assert type(received) is dict
+    _check(received, src, cast_f16=True)
+    assert seg.flags.tolist() == [1, 1]
+    del shared
+    assert seg.flags.tolist() == [0, 1]  # the consumer still holds it: not reusable
+    other = worker_shm.share(_sample(np.random.default_rng(1)))
+    assert other._seg is not seg
+    _check(received, src, cast_f16=True)  # untouched by the second sample
+    keep = received["rigid"]
+    del received
+    assert seg.flags.tolist() == [0, 1]  # one tensor alive is enough to hold the segment
+    del keep
+    assert seg.flags.tolist() == [0, 0]
+    again = worker_shm.share(_sample(np.random.default_rng(2)))
+    assert again._seg is seg  # reused, not a fresh segment
+
+
+def test_stack_is_written_as_one_tensor(in_worker):
+    parts = [torch.full((2, 3), float(i)) for i in range(4)]
+    got = pickle.loads(pickle.dumps(worker_shm.share({"x": worker_shm.Stack(parts)})))
+    assert got["x"].shape == (4, 2, 3) and torch.equal(got["x"], torch.stack(parts))
+
+
+def test_changed_sample_is_sent_as_a_plain_dict(in_worker):
+    shared = worker_shm.share(_sample(np.random.default_rng(0)))
+    seg = shared._seg
+    shared["rigid"] = torch.full((3, 4, 4), 7.0)
+    got = pickle.loads(pickle.dumps(shared))
+    assert torch.equal(got["rigid"], torch.full((3, 4, 4), 7.0))
+    assert seg.flags[1] == 0  # the segment was not handed out
+    copied = worker_shm.SharedSample.__copy__(worker_shm.share(_sample(np.random.default_rng(0))))
+    assert pickle.loads(pickle.dumps(copied))["pair_id"] == "c|a:0|b:1|lbs"  # default_convert's copy
+
+
+def test_full_pool_and_switch_fall_back(in_worker, monkeypatch):
+    monkeypatch.setattr(worker_shm, "MAX_SEGMENTS", 1)
+    held = worker_shm.share({"x": np.ones(4, np.float32)})
+    s = {"x": np.ones(4, np.float32)}
+    assert worker_shm.share(s) is s  # every segment held: torch's transport
+    del held
+    monkeypatch.setenv(worker_shm.ENV_SWITCH, "0")
+    assert not worker_shm.available() and worker_shm.share(s) is s
+
+
+def test_unmappable_segment_names_the_switch():
+    with pytest.raises(RuntimeError, match=worker_shm.ENV_SWITCH):
+        worker_shm._rebuild("nope", 2**22 + 1, 3, 0, 1 << 16, {})
