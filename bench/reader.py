@@ -28,7 +28,7 @@ from datagen.shards.validate import synthetic_record  # noqa: E402
 
 JOINTS = 67
 ROWS_PER_SHARD = 32
-REPEATS = 5
+REPEATS = 7
 POINT_COLUMNS = ["source_points", "anchor_idx", "target_anchors", "target_points", "completion_anchors"]
 
 

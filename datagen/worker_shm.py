@@ -73,10 +73,12 @@ class Stack(list):
     """A list of equally shaped tensors/arrays that ``share`` writes as one (len, ...) tensor."""
 
 
+_SUPPORTED = sys.platform.startswith("linux") and hasattr(os, "memfd_create") and os.path.isdir("/proc/self/fd")
+
+
 def available() -> bool:
     """Whether ``share`` packs samples here: Linux with memfd and /proc, not switched off."""
-    return (sys.platform.startswith("linux") and hasattr(os, "memfd_create") and os.path.isdir("/proc/self/fd")
-            and os.environ.get(ENV_SWITCH, "1") != "0")
+    return _SUPPORTED and os.environ.get(ENV_SWITCH, "1") != "0"
 
 
 # --- worker side ----------------------------------------------------------------------------
@@ -182,20 +184,24 @@ class SharedSample(dict):
         return SharedSample(self)._attach(self._pool, self._seg, self._layout, self._originals)
 
     def __reduce__(self):
-        if os.getpid() != self._pool.pid or self.keys() != self._originals.keys() or \
-                not all(_same(self[k], v) for k, v in self._originals.items()):
+        if os.getpid() != self._pool.pid or self.keys() != self._layout.keys() or \
+                not all(_unchanged(self[k], self._originals[k], lay) for k, lay in self._layout.items()):
             return dict, (dict(self),)  # changed since it was packed: a plain dict
         seg = self._seg
         seg.flags[1] = 1  # the consumer holds it from now until its tensors are collected
         return _rebuild, (self._pool.token, self._pool.pid, seg.fd, seg.id, seg.capacity, self._layout)
 
 
-def _same(a, b) -> bool:
-    if a is b:
+def _unchanged(value, original, layout) -> bool:
+    """Whether ``value`` is still what was packed as ``original`` (tensors: the same objects)."""
+    if value is original:
         return True
-    if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    return isinstance(a, (str, int, float)) and type(a) is type(b) and a == b
+    if layout[0] == "v":  # plain values (strings, lists of strings, numbers)
+        return type(value) is type(original) and value == original
+    if layout[0] == "l":
+        return isinstance(value, list) and len(value) == len(original) and \
+            all(_unchanged(v, o, lay) for v, o, lay in zip(value, original, layout[1]))
+    return False
 
 
 def share(sample: dict, cast: dict | None = None) -> dict:
@@ -235,7 +241,18 @@ def share(sample: dict, cast: dict | None = None) -> dict:
 # --- consumer side --------------------------------------------------------------------------
 
 _MAPS: collections.OrderedDict = collections.OrderedDict()  # (token, segment id) -> mmap, LRU
+_POOL_PIDS: dict[str, int] = {}  # token -> worker pid, for the pools _MAPS holds segments of
 _MAPS_LOCK = threading.Lock()  # pin_memory threads unpickle too
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
 
 
 def _mapping(token: str, pid: int, fd: int, ident: int, capacity: int) -> mmap.mmap:
@@ -255,9 +272,15 @@ def _mapping(token: str, pid: int, fd: int, ident: int, capacity: int) -> mmap.m
             mm = mmap.mmap(f, capacity)
         finally:
             os.close(f)
+        if token not in _POOL_PIDS:  # a new worker: forget the segments of exited ones
+            for t in [t for t, p in _POOL_PIDS.items() if not _alive(p)]:
+                del _POOL_PIDS[t]
+            for k in [k for k in _MAPS if k[0] not in _POOL_PIDS]:
+                del _MAPS[k]  # samples still alive keep their own reference
+            _POOL_PIDS[token] = pid
         _MAPS[key] = mm
         total = sum(len(m) for m in _MAPS.values())
-        while total > CONSUMER_CACHE_BYTES and len(_MAPS) > 1:  # live samples keep their own mapping
+        while total > CONSUMER_CACHE_BYTES and len(_MAPS) > 1:
             total -= len(_MAPS.popitem(last=False)[1])
         return mm
 

@@ -263,3 +263,19 @@ def test_worker_side_changes_reach_the_consumer(shards32):
     assert len(got) == len(want)
     for s in got:
         assert torch.equal(s["source_points"], want[s["pair_id"]])
+
+
+def test_consumer_forgets_segments_of_exited_workers(shards32):
+    from datagen import worker_shm
+
+    if not worker_shm.available():
+        pytest.skip(reason="needs worker_shm (Linux memfd and /proc)")
+    root, _ = shards32
+    ds = PairDataset(root, split="train", columns=["pair_id", "source_points"])
+    tokens = []
+    for _ in range(2):  # non-persistent workers: new processes (and pools) every epoch
+        before = {t for t, _ in worker_shm._MAPS}
+        assert sum(1 for _ in DataLoader(ds, batch_size=None, num_workers=2)) == sum(TRAIN_ROWS)
+        tokens.append({t for t, _ in worker_shm._MAPS} - before)
+    assert len(tokens[0]) == len(tokens[1]) == 2
+    assert not tokens[0] & {t for t, _ in worker_shm._MAPS}  # the first epoch's workers exited
