@@ -164,7 +164,9 @@ def main() -> None:
         f"{constants.N_COMPLETION} completion anchors, {JOINTS} joints; zstd 1, byte-stream-split on float32/64 "
         f"(not on float16: DuckDB cannot decode it there), row groups of 8; best of {REPEATS}; page-cached files; "
         "torch intra-op threads 1; "
-        "workers persistent and warmed by one epoch (steady state, no start-up); raw and reader passes interleaved.",
+        "workers persistent and warmed by one epoch (steady state, no start-up; samples reach the consumer "
+        "through reused shared-memory segments, `datagen/worker_shm.py`); without workers the next row group is "
+        "decoded by a read-ahead thread; raw and reader passes interleaved.",
         "", *lines, "", *rows_table, "",
         "Row-group size (float32, one shard; random access decodes a whole row group per row):", "", *rg_table,
     ])

@@ -33,7 +33,9 @@ Within a consumer a shuffle buffer of ``buffer_size`` rows mixes rows across row
 from __future__ import annotations
 
 import bisect
+import collections
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -49,6 +51,7 @@ from .shards.schema import column_to_numpy
 from .shards.writer import FAILURES_NAME, INDEX_NAME, read_index
 
 DEFAULT_BUFFER = 64  # rows held by each consumer's shuffle buffer
+READ_AHEAD = 2  # row groups decoded ahead of the consumer when there are no DataLoader workers
 
 
 # --- shard discovery ------------------------------------------------------------------------
@@ -110,12 +113,12 @@ class _Shards:
         self.columns = list(dict.fromkeys(columns))
         self.fields = {c: schema.field(c) for c in self.columns}
         self.keep_float16 = bool(keep_float16)
-        self._files: dict[int, pq.ParquetFile] = {}
-        self._pid = None
+        self._local = threading.local()  # per thread: {shard index: open ParquetFile}
+        self._pid = os.getpid()
 
     def __getstate__(self):  # open files are per process
         state = self.__dict__.copy()
-        state["_files"], state["_pid"] = {}, None
+        state["_local"], state["_pid"] = None, None
         return state
 
     @property
@@ -125,11 +128,12 @@ class _Shards:
     def read_table(self, u: int) -> pa.Table:
         """Row group ``u`` (the selected columns) as decoded by Arrow."""
         if self._pid != os.getpid():
-            self._files, self._pid = {}, os.getpid()
+            self._local, self._pid = threading.local(), os.getpid()
+        files = self._local.__dict__.setdefault("files", {})  # a ParquetFile is used by one thread
         shard, group, _ = self.units[u]
-        pf = self._files.get(shard)
+        pf = files.get(shard)
         if pf is None:
-            pf = self._files[shard] = pq.ParquetFile(self.paths[shard])
+            pf = files[shard] = pq.ParquetFile(self.paths[shard])
         # in a DataLoader worker the workers are the parallelism: Arrow's thread pool would only
         # oversubscribe the cores
         return pf.read_row_group(group, columns=self.columns, use_threads=get_worker_info() is None)
@@ -139,33 +143,36 @@ class _Shards:
         return self.to_samples(self.read_table(u))
 
     def iter_units(self, units: list[int]):
-        """``read_unit`` of each of ``units`` in turn, the next row group decoded by a background
-        thread (Arrow releases the GIL) while the current one is converted and consumed."""
-        if not units:
-            return
+        """``read_unit`` of each of ``units`` in turn. Without DataLoader workers, READ_AHEAD row
+        groups are decoded by background threads (Arrow releases the GIL) while the current one
+        is converted and consumed: two groups in flight keep both Arrow threads busy where one
+        8-row group alone leaves them idle at its end."""
         if get_worker_info() is not None:  # the workers are the parallelism
             for u in units:
                 yield self.read_unit(u)
             return
-        with ThreadPoolExecutor(1, thread_name_prefix="datagen-read-ahead") as pool:
-            ahead = pool.submit(self.read_table, units[0])
-            for nxt in [*units[1:], None]:
-                table = ahead.result()
+        with ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="datagen-read-ahead") as pool:
+            ahead = collections.deque(pool.submit(self.read_table, u) for u in units[:READ_AHEAD])
+            for nxt in [*units[READ_AHEAD:], *[None] * min(READ_AHEAD, len(units))]:
+                table = ahead.popleft().result()
                 if nxt is not None:
-                    ahead = pool.submit(self.read_table, nxt)
+                    ahead.append(pool.submit(self.read_table, nxt))
                 yield self.to_samples(table)
 
     def to_samples(self, table: pa.Table) -> list[dict]:
-        """One sample per row; each owns its memory (in a DataLoader worker: one pooled
-        shared-memory segment per sample, see ``worker_shm``)."""
+        return [self.own(row) for row in self.rows(table)]
+
+    def rows(self, table: pa.Table) -> list[dict]:
+        """The rows of ``table``: dicts of read-only numpy views of the Arrow buffers (no copy)."""
         cols = {name: column_to_numpy(table.column(name), self.fields[name]) for name in self.columns}
+        return [{name: col[r] for name, col in cols.items()} for r in range(table.num_rows)]
+
+    def own(self, row: dict) -> dict:
+        """``row`` as a sample that owns its memory: in a DataLoader worker one pooled
+        shared-memory segment (``worker_shm``), else one copy per field."""
         cast = {} if self.keep_float16 else {np.dtype(np.float16): np.dtype(np.float32)}
-        samples = []
-        for r in range(table.num_rows):
-            row = {name: col[r] for name, col in cols.items()}  # numpy views of the Arrow buffers
-            shared = worker_shm.share(row, cast)
-            samples.append(shared if shared is not row else _owned(row, cast))
-        return samples
+        shared = worker_shm.share(row, cast)
+        return shared if shared is not row else _owned(row, cast)
 
 
 def _owned(row: dict, cast: dict) -> dict:
@@ -304,15 +311,11 @@ class PairMapDataset(Dataset):
         u = bisect.bisect_right(self._starts, i) - 1
         rows = self._cache.get(u)
         if rows is None:
-            rows = self._shards.read_unit(u)
+            rows = self._shards.rows(self._shards.read_table(u))
             if len(self._cache) >= self.CACHE_GROUPS:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[u] = rows
-        s = rows[i - self._starts[u]]
-        shared = worker_shm.share(s)  # in a DataLoader worker: a copy in a pooled segment
-        if shared is not s:
-            return shared
-        return {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in s.items()}
+        return self._shards.own(rows[i - self._starts[u]])
 
 
 def collate(batch: list[dict]) -> dict:

@@ -41,11 +41,10 @@ MIN_SEGMENT = 1 << 16
 MAX_SEGMENTS = 256  # per worker (one fd each); with all held (e.g. a big shuffle buffer), torch's transport
 CONSUMER_CACHE_BYTES = 1 << 30  # address space of segments the consumer keeps mapped (LRU)
 
-_TORCH = {np.dtype(k): v for k, v in {
+_TORCH = {np.dtype(k).str: v for k, v in {
     np.float16: torch.float16, np.float32: torch.float32, np.float64: torch.float64, np.int8: torch.int8,
     np.int16: torch.int16, np.int32: torch.int32, np.int64: torch.int64, np.uint8: torch.uint8,
     np.bool_: torch.bool}.items()}
-_NUMPY = {v: k for k, v in _TORCH.items()}
 
 
 class _ReadSource:
@@ -127,21 +126,16 @@ def _pool() -> _Pool:
     return _POOL
 
 
-def _nbytes(shape, dtype: np.dtype) -> int:
-    return -(-math.prod(shape) * dtype.itemsize // ALIGN) * ALIGN
-
-
 def _plan(value, cast: dict, offset: int):
-    """(layout, end offset, [(offset, source, dtype, shape)]) of one value; arrays get data slots."""
+    """(layout, end offset, [(offset, source, dtype, shape)]) of one value; arrays get data slots.
+    An array's layout is ("t", offset, dtype.str, shape, size)."""
     if isinstance(value, Stack):
         first = _as_array(value[0])
-        dtype = np.dtype(cast.get(first.dtype, first.dtype))
         shape = (len(value), *first.shape)
-        return ("t", offset, dtype.str, shape), offset + _nbytes(shape, dtype), [(offset, value, dtype, shape)]
-    if isinstance(value, (torch.Tensor, np.ndarray, np.generic)):
+        return _slot(value, first.dtype, shape, cast, offset)
+    if isinstance(value, (np.ndarray, np.generic, torch.Tensor)):
         arr = _as_array(value)
-        dtype = np.dtype(cast.get(arr.dtype, arr.dtype))
-        return ("t", offset, dtype.str, arr.shape), offset + _nbytes(arr.shape, dtype), [(offset, arr, dtype, arr.shape)]
+        return _slot(arr, arr.dtype, arr.shape, cast, offset)
     if isinstance(value, list) and any(isinstance(v, (torch.Tensor, np.ndarray, np.generic, list)) for v in value):
         items, copies = [], []
         for v in value:
@@ -152,7 +146,16 @@ def _plan(value, cast: dict, offset: int):
     return ("v", value), offset, []
 
 
+def _slot(src, dtype: np.dtype, shape: tuple, cast: dict, offset: int):
+    dtype = cast.get(dtype, dtype)
+    size = math.prod(shape)
+    end = offset + -(-size * dtype.itemsize // ALIGN) * ALIGN
+    return ("t", offset, dtype.str, shape, size), end, [(offset, src, dtype, shape)]
+
+
 def _as_array(value) -> np.ndarray:
+    if type(value) is np.ndarray:
+        return value
     if isinstance(value, torch.Tensor):
         return value.detach().cpu().numpy()
     return np.asarray(value)
@@ -162,12 +165,10 @@ def _unpack(layout, holder: memoryview):
     """The value of ``layout`` with tensors viewing ``holder`` (they keep it alive)."""
     tag = layout[0]
     if tag == "t":
-        _, offset, dtype, shape = layout
-        dtype = np.dtype(dtype)
-        count = math.prod(shape)
-        if count == 0:
+        _, offset, dtype, shape, size = layout
+        if size == 0:
             return torch.empty(shape, dtype=_TORCH[dtype])
-        return torch.frombuffer(holder, dtype=_TORCH[dtype], count=count, offset=offset).view(shape)
+        return torch.frombuffer(holder, dtype=_TORCH[dtype], count=size, offset=offset).view(shape)
     if tag == "l":
         return [_unpack(item, holder) for item in layout[1]]
     return layout[1]
