@@ -15,11 +15,13 @@ One sample is a dict, column -> value (only the ``columns`` asked for):
 ``collate`` stacks fixed-shape fields into a leading batch axis and keeps joint fields and
 strings as lists (k differs between characters).
 
-With DataLoader workers, each sample (or, with ``batch_size=B, collate_fn=collate``, each batch)
-is written once into a shared-memory segment that the worker reuses once the consumer has dropped
-the tensors (``worker_shm``): the consumer maps each segment once and no fresh pages are touched in
-steady state. Consumer-side tensors are views of that memory: keep them as long as needed (the
-segment is not reused while any of them is alive), or copy them if kept for long.
+With DataLoader workers, each sample is written into a shared-memory segment that the worker
+reuses once the consumer has dropped its tensors (``worker_shm``); ``collate`` in a worker
+(``batch_size=B, collate_fn=collate``) writes the batch into one such segment. The consumer maps
+each segment once, so steady state touches no fresh pages. Consumer-side tensors are views of that
+memory: a segment is not reused while any of its tensors is alive, so keeping a sample is safe
+(it only keeps that segment out of the worker's pool). Without workers, READ_AHEAD row groups are
+decoded by background threads while the consumer works.
 
 Splitting: the work unit is one Parquet row group (``writer.ROW_GROUP_ROWS`` rows). Per epoch the
 units are permuted (``seed``, ``epoch``) and dealt round-robin to ``world_size * num_workers``

@@ -4,10 +4,11 @@ torch's own transport applies).
 
 Why: torch moves every tensor a worker returns into a *fresh* shared-memory segment. Fresh pages
 must be allocated and zeroed by the kernel on first touch, and the file descriptor travels over an
-authenticated socket per storage. At ~2 MB per pair that costs about as much as decoding the pair.
-Here each worker keeps a pool of memfd segments and writes a sample (or a batch) into a free one;
-the consumer maps a segment once (``/proc/<worker>/fd/<fd>``) and keeps the mapping, so steady
-state moves no new pages and sends only a small layout tuple through the queue.
+authenticated socket per storage. On the 2-core bench machine that cost ~2.4 ms of worker time per
+2 MB sample, against ~3.5 ms to decode it. Here each worker keeps a pool of memfd segments and
+writes a sample (or a batch) into a free one; the consumer maps a segment once
+(``/proc/<worker>/fd/<fd>``) and keeps the mapping, so steady state touches no new pages and
+sends only a small layout tuple through the queue (~0.65 ms per 2 MB sample, mostly the copy).
 
 Ownership, two flag bytes at the start of each segment:
 - byte 0, "held by the worker": set when the worker fills the segment, cleared when the
@@ -45,6 +46,7 @@ _TORCH = {np.dtype(k).str: v for k, v in {
     np.float16: torch.float16, np.float32: torch.float32, np.float64: torch.float64, np.int8: torch.int8,
     np.int16: torch.int16, np.int32: torch.int32, np.int64: torch.int64, np.uint8: torch.uint8,
     np.bool_: torch.bool}.items()}
+_TORCH_OK = set(_TORCH.values())
 
 
 class _ReadSource:
@@ -57,9 +59,9 @@ class _ReadSource:
 
 
 def copy_into(dst: np.ndarray, src: np.ndarray) -> None:
-    """``dst[...] = src``, casting through torch where dtypes differ (float16 -> float32 is ~4x
-    faster there than in numpy)."""
-    if src.dtype == dst.dtype:
+    """``dst[...] = src``, casting floats of different widths through torch (float16 -> float32
+    is ~4x faster there than in numpy)."""
+    if src.dtype.kind != "f" or src.dtype.itemsize == dst.dtype.itemsize:  # numpy is as fast there
         dst[...] = src
         return
     src = np.ascontiguousarray(src)
@@ -129,6 +131,9 @@ def _pool() -> _Pool:
 def _plan(value, cast: dict, offset: int):
     """(layout, end offset, [(offset, source, dtype, shape)]) of one value; arrays get data slots.
     An array's layout is ("t", offset, dtype.str, shape, size)."""
+    first = value[0] if isinstance(value, Stack) else value
+    if isinstance(first, torch.Tensor) and first.dtype not in _TORCH_OK:  # e.g. bfloat16: torch's transport
+        return ("v", torch.stack(value) if isinstance(value, Stack) else value), offset, []
     if isinstance(value, Stack):
         first = _as_array(value[0])
         shape = (len(value), *first.shape)
@@ -147,7 +152,9 @@ def _plan(value, cast: dict, offset: int):
 
 
 def _slot(src, dtype: np.dtype, shape: tuple, cast: dict, offset: int):
-    dtype = cast.get(dtype, dtype)
+    dtype = cast.get(dtype, dtype).newbyteorder("=")
+    if dtype.str not in _TORCH:  # no torch equivalent: sent by pickle as it is
+        return ("v", src), offset, []
     size = math.prod(shape)
     end = offset + -(-size * dtype.itemsize // ALIGN) * ALIGN
     return ("t", offset, dtype.str, shape, size), end, [(offset, src, dtype, shape)]
@@ -260,7 +267,7 @@ def _mapping(token: str, pid: int, fd: int, ident: int, capacity: int) -> mmap.m
     key = (token, ident)
     with _MAPS_LOCK:
         mm = _MAPS.get(key)
-        if mm is not None and len(mm) == capacity:
+        if mm is not None:
             _MAPS.move_to_end(key)
             return mm
         path = f"/proc/{pid}/fd/{fd}"

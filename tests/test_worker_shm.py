@@ -108,3 +108,14 @@ def test_full_pool_and_switch_fall_back(in_worker, monkeypatch):
 def test_unmappable_segment_names_the_switch():
     with pytest.raises(RuntimeError, match=worker_shm.ENV_SWITCH):
         worker_shm._rebuild("nope", 2**22 + 1, 3, 0, 1 << 16, {})
+
+
+def test_byte_order_and_dtypes_without_torch_equivalent(in_worker):
+    big = np.arange(6, dtype=">f4").reshape(2, 3)
+    odd = np.arange(4, dtype=np.uint16)
+    got = pickle.loads(pickle.dumps(worker_shm.share({"big": big, "odd": odd})))
+    assert got["big"].dtype == torch.float32 and got["big"].tolist() == big.tolist()
+    assert isinstance(got["odd"], np.ndarray) and got["odd"].tolist() == [0, 1, 2, 3]  # sent by pickle
+    bf = [torch.ones(2, dtype=torch.bfloat16)] * 3
+    got = pickle.loads(pickle.dumps(worker_shm.share({"bf": worker_shm.Stack(bf), "one": bf[0]})))
+    assert got["bf"].dtype == torch.bfloat16 and got["bf"].shape == (3, 2) and got["one"].dtype == torch.bfloat16
