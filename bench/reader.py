@@ -28,7 +28,7 @@ from datagen.shards.validate import synthetic_record  # noqa: E402
 
 JOINTS = 67
 ROWS_PER_SHARD = 32
-REPEATS = 7
+REPEATS = 9
 POINT_COLUMNS = ["source_points", "anchor_idx", "target_anchors", "target_points", "completion_anchors"]
 
 
@@ -89,7 +89,9 @@ def make_pass(root: Path, columns, workers: int, batch: int | None):
 
 
 def measure(root: Path, cols) -> tuple[float, float, dict]:
-    """Best-of-REPEATS rows/s of raw pyarrow and of each reader variant, interleaved (fair on a busy machine)."""
+    """Raw pyarrow and each reader variant, interleaved round by round: (raw rows/s, decoded bytes
+    per row, {variant: (rows/s, paired ratio)}), rows/s the best of REPEATS rounds, the paired
+    ratio the median over rounds of variant/raw timed back to back."""
     variants = {(0, None): None, (2, None): None, (2, 8): None}
     passes = {v: make_pass(root, cols, *v) for v in variants}
     raw, times = [], {v: [] for v in variants}
@@ -103,7 +105,8 @@ def measure(root: Path, cols) -> tuple[float, float, dict]:
             n = fn()
             times[v].append(time.perf_counter() - t0)
             assert n == rows, (v, n, rows)
-    return rows / min(raw), nbytes / rows, {v: rows / min(t) for v, t in times.items()}
+    out = {v: (rows / min(t), float(np.median(np.array(raw) / np.array(t)))) for v, t in times.items()}
+    return rows / min(raw), nbytes / rows, out
 
 
 def group_read_ms(root: Path) -> float:
@@ -136,17 +139,19 @@ def main() -> None:
             lines.append(f"- {dtype} points: {sizes[dtype] / args.rows / 1e6:.3f} MB per pair on disk "
                          f"({args.rows} pairs, generate + write {write_s:.1f} s)")
 
-        rows_table = ["| storage | columns | reader | rows/s | decoded MB/s | vs pyarrow |", "|---|---|---|---|---|---|"]
+        rows_table = ["| storage | columns | reader | rows/s | decoded MB/s | vs pyarrow (best / best) | "
+                      "vs pyarrow (median of paired rounds) |", "|---|---|---|---|---|---|---|"]
         for dtype in ("float32", "float16"):
             root = tmp / dtype
             for label, cols in (("all", None), ("points", POINT_COLUMNS)):
                 raw_rate, per_row, rates = measure(root, cols)
                 mb = per_row / 1e6  # decoded (stored dtype) MB per row
-                rows_table.append(f"| {dtype} | {label} | pyarrow read_table | {raw_rate:.0f} | {raw_rate * mb:.0f} | 1.00x |")
-                for (workers, batch), rate in rates.items():
+                rows_table.append(f"| {dtype} | {label} | pyarrow read_table | {raw_rate:.0f} | {raw_rate * mb:.0f} | 1.00x "
+                                  "| 1.00x |")
+                for (workers, batch), (rate, ratio) in rates.items():
                     how = f"PairDataset, {workers} workers" + (f", batch {batch} + collate" if batch else "")
                     rows_table.append(f"| {dtype} | {label} | {how} | {rate:.0f} | {rate * mb:.0f} | "
-                                      f"{rate / raw_rate:.2f}x |")
+                                      f"{rate / raw_rate:.2f}x | {ratio:.2f}x |")
                 print(*rows_table[-4:], sep="\n", flush=True)
 
         rg_table = ["| row group rows | MB per pair | read_table rows/s | ms per uncached random row (one group) |",
@@ -162,11 +167,13 @@ def main() -> None:
     body = "\n".join([
         f"Synthetic full-size pairs: {constants.N_POINTS} points, {constants.N_ANCHORS} anchors, "
         f"{constants.N_COMPLETION} completion anchors, {JOINTS} joints; zstd 1, byte-stream-split on float32/64 "
-        f"(not on float16: DuckDB cannot decode it there), row groups of 8; best of {REPEATS}; page-cached files; "
+        f"(not on float16: DuckDB cannot decode it there), row groups of 8; {REPEATS} interleaved rounds: rows/s "
+        "of the best round, ratios best over best and the median of the rounds' back-to-back ratios (raw "
+        "pyarrow's round times vary more than the reader's); page-cached files; "
         "torch intra-op threads 1; "
         "workers persistent and warmed by one epoch (steady state, no start-up; samples reach the consumer "
-        "through reused shared-memory segments, `datagen/worker_shm.py`); without workers the next row group is "
-        "decoded by a read-ahead thread; raw and reader passes interleaved.",
+        "through reused shared-memory segments, `datagen/worker_shm.py`); without workers the next two row groups are "
+        "decoded by read-ahead threads.",
         "", *lines, "", *rows_table, "",
         "Row-group size (float32, one shard; random access decodes a whole row group per row):", "", *rg_table,
     ])
