@@ -29,7 +29,8 @@ consumers, consumer ``rank * num_workers + worker_id``: every row is read exactl
 over all ranks and workers, deterministically. Ranks can differ by up to one row group of rows;
 a DDP loop that needs equal step counts should cap its steps (or use ``Join``).
 Within a consumer a shuffle buffer of ``buffer_size`` rows mixes rows across row groups
-(memory: ``buffer_size`` x ~2 MB at full size).
+(memory: ``buffer_size`` x ~2.6 MB at full size, plus READ_AHEAD decoded row groups without
+workers).
 """
 
 from __future__ import annotations
@@ -140,18 +141,15 @@ class _Shards:
         # oversubscribe the cores
         return pf.read_row_group(group, columns=self.columns, use_threads=get_worker_info() is None)
 
-    def read_unit(self, u: int) -> list[dict]:
-        """The samples of unit ``u`` (one row group), in file order; each owns its memory."""
-        return self.to_samples(self.read_table(u))
-
     def iter_units(self, units: list[int]):
-        """``read_unit`` of each of ``units`` in turn. Without DataLoader workers, READ_AHEAD row
-        groups are decoded by background threads (Arrow releases the GIL) while the current one
-        is converted and consumed: two groups in flight keep both Arrow threads busy where one
-        8-row group alone leaves them idle at its end."""
+        """The samples of each of ``units`` in turn (one list per row group, in file order, each
+        sample owning its memory). Without DataLoader workers, READ_AHEAD row groups are decoded
+        by background threads (Arrow releases the GIL) while the current one is converted and
+        consumed: two groups in flight keep both Arrow threads busy where one 8-row group alone
+        leaves them idle at its end."""
         if get_worker_info() is not None:  # the workers are the parallelism
             for u in units:
-                yield self.read_unit(u)
+                yield self.to_samples(self.read_table(u))
             return
         with ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="datagen-read-ahead") as pool:
             ahead = collections.deque(pool.submit(self.read_table, u) for u in units[:READ_AHEAD])
