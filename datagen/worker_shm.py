@@ -152,7 +152,9 @@ def _plan(value, cast: dict, offset: int):
 
 
 def _slot(src, dtype: np.dtype, shape: tuple, cast: dict, offset: int):
-    dtype = cast.get(dtype, dtype).newbyteorder("=")
+    dtype = cast.get(dtype, dtype)
+    if not dtype.isnative:
+        dtype = dtype.newbyteorder("=")
     if dtype.str not in _TORCH:  # no torch equivalent: sent by pickle as it is
         return ("v", src), offset, []
     size = math.prod(shape)
@@ -169,7 +171,9 @@ def _as_array(value) -> np.ndarray:
 
 
 def _unpack(layout, holder: memoryview):
-    """The value of ``layout`` with tensors viewing ``holder`` (they keep it alive)."""
+    """The value of ``layout`` with tensors viewing ``holder`` (they keep it alive: torch.frombuffer
+    holds the object it is given, where numpy's frombuffer would hold only the memory behind it
+    and let ``holder``'s finalizer run while views are alive)."""
     tag = layout[0]
     if tag == "t":
         _, offset, dtype, shape, size = layout

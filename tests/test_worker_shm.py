@@ -64,7 +64,10 @@ def test_round_trip_and_ownership(in_worker):
     assert type(received) is dict
     _check(received, src, cast_f16=True)
     assert seg.flags.tolist() == [1, 1]
+    keep_worker = shared["idx"]
     del shared
+    assert seg.flags.tolist() == [1, 1]  # a worker-side tensor alive holds it too
+    del keep_worker
     assert seg.flags.tolist() == [0, 1]  # the consumer still holds it: not reusable
     other = worker_shm.share(_sample(np.random.default_rng(1)))
     assert other._seg is not seg
