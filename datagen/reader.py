@@ -20,8 +20,9 @@ reuses once the consumer has dropped its tensors (``worker_shm``); ``collate`` i
 (``batch_size=B, collate_fn=collate``) writes the batch into one such segment. The consumer maps
 each segment once, so steady state touches no fresh pages. Consumer-side tensors are views of that
 memory: a segment is not reused while any of its tensors is alive, so keeping a sample is safe
-(it only keeps that segment out of the worker's pool). Without workers, READ_AHEAD row groups are
-decoded by background threads while the consumer works.
+(it only keeps that segment out of the worker's pool). Each worker decodes with its share of the
+cores as Arrow threads (C // W of C cores for W workers). Without workers, READ_AHEAD row groups
+are decoded by background threads while the consumer works.
 
 Splitting: the work unit is one Parquet row group (``writer.ROW_GROUP_ROWS`` rows). Per epoch the
 units are permuted (``seed``, ``epoch``) and dealt round-robin to ``world_size * num_workers``
@@ -137,9 +138,7 @@ class _Shards:
         pf = files.get(shard)
         if pf is None:
             pf = files[shard] = pq.ParquetFile(self.paths[shard])
-        # in a DataLoader worker the workers are the parallelism: Arrow's thread pool would only
-        # oversubscribe the cores
-        return pf.read_row_group(group, columns=self.columns, use_threads=get_worker_info() is None)
+        return pf.read_row_group(group, columns=self.columns, use_threads=_arrow_threads() > 1)
 
     def iter_units(self, units: list[int]):
         """The samples of each of ``units`` in turn (one list per row group, in file order, each
@@ -173,6 +172,22 @@ class _Shards:
         cast = {} if self.keep_float16 else {np.dtype(np.float16): np.dtype(np.float32)}
         shared = worker_shm.share(row, cast)
         return shared if shared is not row else _owned(row, cast)
+
+
+_ARROW_SHARE_PID: int | None = None  # the DataLoader worker process that set its Arrow share
+
+
+def _arrow_threads() -> int:
+    """Arrow's decode threads in this process. In a DataLoader worker: the worker's share of the
+    cores, set once per worker (torch likewise gives each worker one intra-op thread), so W
+    workers on C cores decode with C // W threads each rather than C each."""
+    global _ARROW_SHARE_PID
+    info = get_worker_info()
+    if info is not None and _ARROW_SHARE_PID != os.getpid():
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        pa.set_cpu_count(max(1, cores // info.num_workers))
+        _ARROW_SHARE_PID = os.getpid()
+    return pa.cpu_count()
 
 
 def _owned(row: dict, cast: dict) -> dict:

@@ -279,3 +279,27 @@ def test_consumer_forgets_segments_of_exited_workers(shards32):
         tokens.append({t for t, _ in worker_shm._MAPS} - before)
     assert len(tokens[0]) == len(tokens[1]) == 2
     assert not tokens[0] & {t for t, _ in worker_shm._MAPS}  # the first epoch's workers exited
+
+
+class _ArrowThreads(torch.utils.data.IterableDataset):
+    """Yields Arrow's thread count as seen by a worker after the reader decoded a row group."""
+
+    def __init__(self, ds):
+        self.ds = ds
+
+    def __iter__(self):
+        import pyarrow as pa
+
+        next(iter(self.ds))
+        yield pa.cpu_count()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_workers_split_the_cores_between_their_arrow_threads(shards32, workers):
+    import os
+
+    root, _ = shards32
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    ds = _ArrowThreads(PairDataset(root, split="train", columns=["pair_id"], world_size=1, rank=0))
+    got = list(DataLoader(ds, batch_size=None, num_workers=workers))
+    assert got == [max(1, cores // workers)] * workers
