@@ -65,14 +65,14 @@ def raw_pyarrow(root: Path, columns) -> tuple[int, int]:
     return rows, nbytes
 
 
-def make_pass(root: Path, columns, workers: int, batch: int | None):
+def make_pass(root: Path, columns, workers: int, batch: int | None, keep_float16: bool = False):
     """A function doing one epoch over the dataset; with workers, persistent ones started (and
     warmed by one epoch) here, so the timing is steady state without worker start-up."""
     from torch.utils.data import DataLoader
 
     from datagen.reader import PairDataset, collate
 
-    ds = PairDataset(root, split="train", columns=columns, seed=0)
+    ds = PairDataset(root, split="train", columns=columns, seed=0, keep_float16=keep_float16)
     if workers == 0 and batch is None:
         it = ds
     else:
@@ -88,11 +88,13 @@ def make_pass(root: Path, columns, workers: int, batch: int | None):
     return one
 
 
-def measure(root: Path, cols) -> tuple[float, float, dict]:
+def measure(root: Path, cols, float16: bool) -> tuple[float, float, dict]:
     """Raw pyarrow and each reader variant, interleaved round by round: (raw rows/s, decoded bytes
     per row, {variant: (rows/s, paired ratio)}), rows/s the best of REPEATS rounds, the paired
     ratio the median over rounds of variant/raw timed back to back."""
-    variants = {(0, None): None, (2, None): None, (2, 8): None}
+    variants = [(0, None, False), (2, None, False), (2, 8, False)]
+    if float16:  # the same without the float32 conversion: what pyarrow returns too
+        variants += [(0, None, True), (2, None, True)]
     passes = {v: make_pass(root, cols, *v) for v in variants}
     raw, times = [], {v: [] for v in variants}
     rows = nbytes = 0
@@ -144,15 +146,16 @@ def main() -> None:
         for dtype in ("float32", "float16"):
             root = tmp / dtype
             for label, cols in (("all", None), ("points", POINT_COLUMNS)):
-                raw_rate, per_row, rates = measure(root, cols)
+                raw_rate, per_row, rates = measure(root, cols, dtype == "float16")
                 mb = per_row / 1e6  # decoded (stored dtype) MB per row
                 rows_table.append(f"| {dtype} | {label} | pyarrow read_table | {raw_rate:.0f} | {raw_rate * mb:.0f} | 1.00x "
                                   "| 1.00x |")
-                for (workers, batch), (rate, ratio) in rates.items():
-                    how = f"PairDataset, {workers} workers" + (f", batch {batch} + collate" if batch else "")
+                for (workers, batch, keep), (rate, ratio) in rates.items():
+                    how = (f"PairDataset, {workers} workers" + (f", batch {batch} + collate" if batch else "")
+                           + (", keep_float16" if keep else ""))
                     rows_table.append(f"| {dtype} | {label} | {how} | {rate:.0f} | {rate * mb:.0f} | "
                                       f"{rate / raw_rate:.2f}x | {ratio:.2f}x |")
-                print(*rows_table[-4:], sep="\n", flush=True)
+                print(*rows_table[-1 - len(rates):], sep="\n", flush=True)
 
         rg_table = ["| row group rows | MB per pair | read_table rows/s | ms per uncached random row (one group) |",
                     "|---|---|---|---|"]
