@@ -1,4 +1,5 @@
-"""Shared by the benchmarks: write one named section of bench/RESULTS.md (replacing the old one)."""
+"""Shared by the benchmarks: best-of timing, and writing one named section of bench/RESULTS.md
+(replacing the old one)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,20 @@ import os
 import platform
 import re
 import sys
+import time
 from pathlib import Path
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
+
+
+def best_of(fn, reps: int) -> tuple[float, object]:
+    """(best wall time in seconds of ``reps`` calls of ``fn``, the last call's result)."""
+    times, out = [], None
+    for _ in range(reps):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return min(times), out
 
 
 def machine() -> str:

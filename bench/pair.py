@@ -52,8 +52,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import fpsample  # noqa: E402
 import trimesh  # noqa: E402
 
-from bench._results import write_section  # noqa: E402
-from bench.pair_stages import best_of, greedy_ok  # noqa: E402
+from bench._results import best_of, write_section  # noqa: E402
+from bench.pair_stages import greedy_ok  # noqa: E402
 from datagen.assets.bvh import read_bvh  # noqa: E402
 from datagen.assets.loader import load_character  # noqa: E402
 from datagen.assets.motion import Pose  # noqa: E402

@@ -20,7 +20,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import sys  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -31,7 +30,7 @@ import fpsample  # noqa: E402
 import manifold3d as m3  # noqa: E402
 import trimesh  # noqa: E402
 
-from bench._results import write_section  # noqa: E402
+from bench._results import best_of, write_section  # noqa: E402
 from datagen.geometry.correspond import MeshQuery, dominant_joint  # noqa: E402
 from datagen.geometry.fps import KDLINE_HEIGHT, farthest_point_sampling, fps_continue, fps_reference  # noqa: E402
 from datagen.geometry.sampling import sample_surface  # noqa: E402
@@ -68,15 +67,6 @@ def greedy_ok(points, idx) -> bool:
             return False
         np.minimum(d, ((p - p[j]) ** 2).sum(axis=1, dtype=np.float32), out=d)
     return True
-
-
-def best_of(fn, reps):
-    times, out = [], None
-    for _ in range(reps):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
 
 
 def bench_mesh(name, v, f, quick):

@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench._results import write_section  # noqa: E402
+from bench._results import best_of, write_section  # noqa: E402
 from datagen import constants  # noqa: E402
 from datagen.shards import SchemaMeta, shard_name, write_index, write_shard  # noqa: E402
 from datagen.shards.validate import synthetic_record  # noqa: E402
@@ -45,15 +45,6 @@ def build(root: Path, rows: int, point_dtype: str, row_group_rows: int) -> int:
         done += m
     write_index(root, {"train": infos})
     return sum(i.bytes for i in infos)
-
-
-def best(fn) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(REPEATS):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
 
 
 def raw_pyarrow(root: Path, columns) -> tuple[int, int]:
@@ -162,7 +153,7 @@ def main() -> None:
         for rg in (2, 8, 32):
             root = tmp / f"rg{rg}"
             b = build(root, min(args.rows, 32), "float32", rg)
-            t_raw, (rows, _) = best(lambda: raw_pyarrow(root, None))
+            t_raw, (rows, _) = best_of(lambda: raw_pyarrow(root, None), REPEATS)
             ms = min(group_read_ms(root) for _ in range(REPEATS))
             rg_table.append(f"| {rg} | {b / rows / 1e6:.3f} | {rows / t_raw:.0f} | {ms:.1f} |")
             print(rg_table[-1], flush=True)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core for every contender
@@ -25,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from _results import write_section  # noqa: E402
+from _results import best_of, write_section  # noqa: E402
 
 from datagen.assets.motion import Pose  # noqa: E402
 from datagen.geometry import skinning as sk  # noqa: E402
@@ -66,12 +65,7 @@ def load_rig(seed: int = 0):
 def best_time(fn, repeats: int) -> float:
     """Best wall time of ``repeats`` calls after one warm-up, seconds."""
     fn()
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+    return best_of(fn, repeats)[0]
 
 
 def main() -> None:

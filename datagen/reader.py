@@ -116,7 +116,7 @@ class _Shards:
                 raise ValueError(f"unknown column(s) {unknown}: expected names from {names}")
         self.columns = list(dict.fromkeys(columns))
         self.fields = {c: schema.field(c) for c in self.columns}
-        self.keep_float16 = bool(keep_float16)
+        self.cast = {} if keep_float16 else {np.dtype(np.float16): np.dtype(np.float32)}  # stored -> returned
         self._local = threading.local()  # per thread: {shard index: open ParquetFile}
         self._pid = os.getpid()
 
@@ -169,9 +169,8 @@ class _Shards:
     def own(self, row: dict) -> dict:
         """``row`` as a sample that owns its memory: in a DataLoader worker one pooled
         shared-memory segment (``worker_shm``), else one copy per field."""
-        cast = {} if self.keep_float16 else {np.dtype(np.float16): np.dtype(np.float32)}
-        shared = worker_shm.share(row, cast)
-        return shared if shared is not row else _owned(row, cast)
+        shared = worker_shm.share(row, self.cast)
+        return shared if shared is not row else _owned(row, self.cast)
 
 
 _ARROW_SHARE_PID: int | None = None  # the DataLoader worker process that set its Arrow share

@@ -491,13 +491,8 @@ class LinearBlendSkinner:
     def __call__(self, skin_mats):
         """skin_mats : (p, k, 4, 4) or (k, 4, 4) -> (p, v, 3) [or (v, 3)]; plus normals if built with them."""
         xp = self._xp
-        s = xp.asarray(skin_mats, like=self._like, dtype=self.dtype)
-        single = s.ndim == 3
-        if single:
-            s = s[None]
+        s, single = _batched_skin_mats(xp, skin_mats, self._like, self.dtype, self.n_joints)  # (p, k, 4, 4)
         p, k = int(s.shape[0]), int(s.shape[1])
-        if k != self.n_joints or tuple(s.shape[2:]) != (4, 4):
-            raise ValueError(f"skin_mats must be (p, {self.n_joints}, 4, 4), got {tuple(s.shape)}")
         packed = xp.contiguous(xp.permute(s[:, :, :3, :], (1, 3, 0, 2))).reshape(4 * k, 3 * p)  # (4k, 3p)
         out = xp.spmm(self._x, packed).reshape(self.n_vertices, p, 3)  # (v, p, 3)
         out = xp.permute(out, (1, 0, 2))  # (p, v, 3)
@@ -507,6 +502,18 @@ class LinearBlendSkinner:
         a = xp.permute(xp.spmm(self._w, lin).reshape(self.n_vertices, 3, 3, p), (3, 0, 1, 2))  # (p, v, 3, 3)
         nrm = _normalize(xp, _cofactor_apply(xp, a, self._n))
         return (out[0], nrm[0]) if single else (out, nrm)
+
+
+def _batched_skin_mats(xp, skin_mats, like, dtype, n_joints: int):
+    """skin_mats : (p, k, 4, 4) or (k, 4, 4) -> ((p, k, 4, 4) array on ``like``'s backend, whether
+    a single pose was given); k must be ``n_joints``."""
+    s = xp.asarray(skin_mats, like=like, dtype=dtype)
+    single = s.ndim == 3
+    if single:
+        s = s[None]
+    if s.ndim != 4 or int(s.shape[1]) != n_joints or tuple(s.shape[2:]) != (4, 4):
+        raise ValueError(f"skin_mats must be (p, {n_joints}, 4, 4), got {tuple(s.shape)}")
+    return s, single
 
 
 def _cross(xp, a, b):
@@ -662,13 +669,8 @@ class DualQuaternionSkinner:
 
     def __call__(self, skin_mats):
         xp = self._xp
-        s = xp.asarray(skin_mats, like=self._x, dtype=self._lbs.dtype)
-        single = s.ndim == 3
-        if single:
-            s = s[None]
+        s, single = _batched_skin_mats(xp, skin_mats, self._x, self._lbs.dtype, self.n_joints)  # (p, k, 4, 4)
         p, k = int(s.shape[0]), int(s.shape[1])
-        if k != self.n_joints or tuple(s.shape[2:]) != (4, 4):
-            raise ValueError(f"skin_mats must be (p, {self.n_joints}, 4, 4), got {tuple(s.shape)}")
         r, t, pm = split_rigid_scale(xp, s)  # (p, k, 3, 3), (p, k, 3), (p, k, 3, 3)
         q0 = _quat_from_rotation(xp, r)  # (p, k, 4)
         qt = xp.stack([t[..., 0] * 0.0, t[..., 0], t[..., 1], t[..., 2]], axis=-1)  # (p, k, 4) pure quaternion t
