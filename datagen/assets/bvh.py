@@ -418,15 +418,6 @@ def global_positions(motion: Motion) -> np.ndarray:
     return np.ascontiguousarray(chain_fk(motion.parents, motion.rotations, motion.translations)[1])
 
 
-def end_site_positions(motion: Motion, world_r: np.ndarray, world_p: np.ndarray) -> dict[int, np.ndarray]:
-    """World positions of the End Sites, keyed by parent joint.
-
-    world_r : (t, k, 3, 3), world_p : (t, k, 3) float64 from ``chain_fk``.
-    Returns {joint index: (t, 3) float64}.
-    """
-    return {j: world_p[:, j] + world_r[:, j] @ off for j, off in motion.end_sites.items()}
-
-
 def zero_pose_positions(motion: Motion) -> np.ndarray:
     """Joint positions of the zero-rotation pose (OFFSETs only, roots at their OFFSET) -> (k, 3)."""
     k = motion.n_joints

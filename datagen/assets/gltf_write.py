@@ -13,7 +13,6 @@ to 4 bytes (spec 2.0, section 4.4). Output bytes depend only on the inputs (dete
 from __future__ import annotations
 
 import json
-import os
 import struct
 
 import numpy as np
@@ -128,11 +127,3 @@ def encode_skinned_glb(*, vertices: np.ndarray, normals: np.ndarray, faces: np.n
     total = 12 + 8 + len(js) + 8 + len(bin_)
     return (struct.pack("<III", 0x46546C67, 2, total) + struct.pack("<II", len(js), 0x4E4F534A) + js
             + struct.pack("<II", len(bin_), 0x004E4942) + bin_)
-
-
-def write_skinned_glb(path: str | os.PathLike, **kwargs) -> int:
-    """Write :func:`encode_skinned_glb` (same keyword arguments) to ``path``; returns the byte count."""
-    data = encode_skinned_glb(**kwargs)
-    with open(path, "wb") as fh:
-        fh.write(data)
-    return len(data)

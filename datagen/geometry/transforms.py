@@ -151,17 +151,6 @@ def matrix_to_trs(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, matrix_to_quat(r), s
 
 
-def rigid_inverse(m: np.ndarray) -> np.ndarray:
-    """Inverse of rigid (rotation + translation) transforms (..., 4, 4)."""
-    m = np.asarray(m, dtype=np.float64)
-    out = np.zeros_like(m)
-    rt = np.swapaxes(m[..., :3, :3], -1, -2)
-    out[..., :3, :3] = rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", rt, m[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
 def apply(m: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply affine transforms (..., 4, 4) to points (..., 3) -> (..., 3)."""
     m = np.asarray(m)
