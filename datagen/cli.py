@@ -89,10 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"datagen {args.command}: error: {e}", file=sys.stderr)
         return 1
-    except DatagenError as e:
-        print(f"datagen {args.command}: error: {e}", file=sys.stderr)
-        return 2
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
+    except (DatagenError, FileNotFoundError, IsADirectoryError, PermissionError) as e:
         print(f"datagen {args.command}: error: {e}", file=sys.stderr)
         return 2
 

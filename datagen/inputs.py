@@ -29,14 +29,16 @@ class ShardInputs:
 
     sources : list[SourceSpec]; characters, motions : id -> path; pairs_cfg, motions_cfg : the
     manifest's [pairs] and [motions]; timer : optional ``pair.StageTimer`` (load_motion and
-    retarget seconds); character_cache, motion_cache : dicts shared across shards (optional).
+    retarget seconds); character_cache, motion_cache, skinner_cache : dicts shared across shards
+    (optional).
     Failures raise: ``character`` an AssetError from the loader, ``pose`` a MotionError or
     RetargetError, so the caller can record the stage.
     """
 
     def __init__(self, sources: list[SourceSpec], characters: dict[str, str], motions: dict[str, str],
                  pairs_cfg: dict, motions_cfg: dict, strict_weights: bool = False, timer=None,
-                 character_cache: dict | None = None, motion_cache: dict | None = None):
+                 character_cache: dict | None = None, motion_cache: dict | None = None,
+                 skinner_cache: dict | None = None):
         from .pair import StageTimer
 
         self.paths_c, self.paths_m = characters, motions
@@ -44,6 +46,7 @@ class ShardInputs:
         self.timer = timer or StageTimer()
         self.characters = {} if character_cache is None else character_cache
         self.motions = {} if motion_cache is None else motion_cache
+        self.skinners = {} if skinner_cache is None else skinner_cache
         self.needed: dict[tuple[str, str], set[int]] = {}  # frames per (character, clip)
         for s in sources:
             for ref in [s.source, *(p.target for p in s.pairs)]:
@@ -64,6 +67,16 @@ class ShardInputs:
         if isinstance(c, Exception):
             raise c
         return c
+
+    def skinner(self, cid: str, method: str):
+        """The ``pair.Skinner`` of character ``cid`` with ``method`` ("lbs" / "dqs"), built once:
+        its sparse operator depends on the mesh only, not on the pose."""
+        from .pair import Skinner
+
+        key = (cid, method)
+        if key not in self.skinners:
+            self.skinners[key] = Skinner(self.character(cid), method)
+        return self.skinners[key]
 
     def pose(self, cid: str, ref: PoseRef, rng: np.random.Generator) -> Pose:
         """One pose of ``ref`` on character ``cid`` (bind-pose deltas), with finger and twist

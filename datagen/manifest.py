@@ -236,7 +236,9 @@ class ShardSpec:
 
     @property
     def name(self) -> str:
-        return f"{self.split}/shard-{self.index:05d}.parquet"
+        from .shards.writer import shard_name
+
+        return f"{self.split}/{shard_name(self.index)}"
 
     @property
     def pair_ids(self) -> list[str]:
@@ -385,16 +387,15 @@ def _explicit_sources(plan: Plan, entries: list) -> list[SourceSpec]:
 def _shard(plan: Plan, split: str, sources: list[SourceSpec]) -> None:
     """Cut one split's sources into shards of about pairs_per_shard pairs (sources kept whole)."""
     per_shard = plan.manifest.shards["pairs_per_shard"]
-    shard: list[SourceSpec] = []
+    shards: list[list[SourceSpec]] = [[]]
     count = 0
     for s in sources:
-        if shard and count + len(s.pairs) > per_shard:
-            plan.shards.append(ShardSpec(split, sum(sh.split == split for sh in plan.shards), shard))
-            shard, count = [], 0
-        shard.append(s)
+        if shards[-1] and count + len(s.pairs) > per_shard:
+            shards.append([])
+            count = 0
+        shards[-1].append(s)
         count += len(s.pairs)
-    if shard:
-        plan.shards.append(ShardSpec(split, sum(sh.split == split for sh in plan.shards), shard))
+    plan.shards += [ShardSpec(split, i, sh) for i, sh in enumerate(shards) if sh]
 
 
 def _enumerate(plan: Plan) -> None:

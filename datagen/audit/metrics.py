@@ -91,16 +91,15 @@ def bbox_diagonal(vertices: np.ndarray) -> float:
     return float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
 
 
-def audit_tau(vertices: np.ndarray, offset: float, relative: bool = True,
-              factor: float = AUDIT_TAU_OFFSETS) -> float:
-    """The defect threshold ``factor x offset`` in asset units.
+def audit_tau(vertices: np.ndarray, offset: float) -> float:
+    """The defect threshold ``AUDIT_TAU_OFFSETS x offset`` in asset units.
 
-    vertices : (v, 3) float, the posed clean source (the wrap's own reference for a relative
-    offset); offset : the wrap offset, a bbox-diagonal fraction when ``relative``.
+    vertices : (v, 3) float, the posed clean source (the wrap's own reference for its offset);
+    offset : the wrap offset as a fraction of that bbox diagonal.
     """
-    if not offset > 0 or not factor > 0:
-        raise ValueError(f"offset and factor must be > 0, got offset={offset}, factor={factor}")
-    return float(factor * offset * (bbox_diagonal(vertices) if relative else 1.0))
+    if not offset > 0:
+        raise ValueError(f"offset must be > 0, got offset={offset}")
+    return float(AUDIT_TAU_OFFSETS * offset * bbox_diagonal(vertices))
 
 
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, DatagenError
+from ..shards.writer import atomic_write_bytes
 from . import metrics as M
 
 N_WORST = 5              # sources shown in 3D
@@ -112,7 +113,7 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
     """
     from ..geometry.transforms import apply
     from ..inputs import ShardInputs, pair_rng, source_rng
-    from ..pair import PairParams, Skinner, make_pair, make_source
+    from ..pair import PairParams, make_pair, make_source
     from ..wrap import wrap_mesh
 
     m = plan.manifest
@@ -139,7 +140,8 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
                 continue
             stored = read_shard_pairs(path)
         poser = ShardInputs(shard.sources, plan.characters, plan.motions, m.pairs, m.motions,
-                            m.characters["strict_weights"], character_cache=characters, motion_cache=motions)
+                            m.characters["strict_weights"], character_cache=characters, motion_cache=motions,
+                            skinner_cache=skinners)
         for spec in shard.sources:
             done += 1
             pairs = [p for p in spec.pairs if stored is None or p.pair_id in stored]
@@ -148,7 +150,7 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
             t0 = time.perf_counter()
             try:
                 c = poser.character(spec.character)
-                sk = skinners.setdefault(spec.character, Skinner(c, params.skinning))
+                sk = poser.skinner(spec.character, params.skinning)
                 rng = source_rng(m.seed, shard.split, spec.source_id)
                 pose = poser.pose(spec.character, spec.source, rng)
                 if target_side:
@@ -404,7 +406,7 @@ def _summary(rows: list[dict], notes: list[str]) -> list[tuple[str, str]]:
     counts: dict[str, int] = {}
     for r in src:
         for item in filter(None, r["fused_pairs"].split("; ")):
-            name = item.split(":  ")[0].rsplit(": ", 1)[0]
+            name = item.rsplit(": ", 1)[0]
             counts[name] = counts.get(name, 0) + 1
     top = ", ".join(f"{k} ({n})" for k, n in sorted(counts.items(), key=lambda t: (-t[1], t[0]))[:5])
     out = [("sources", str(len(src))), ("pairs", str(len(rows))),
@@ -490,9 +492,7 @@ def write_report(out: Path, rows: list[dict], views: list[View], notes: list[str
         pq.write_table(pa.table({"pair_id": pa.array([], pa.string())}), out / "audit.parquet")
     text = render_html(rows, views, notes, title, thumbs)
     path = out / "report.html"
-    tmp = path.with_name(".report.html.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_bytes(path, text.encode("utf-8"))
     return path
 
 
@@ -640,9 +640,7 @@ def cmd_select_stress(args) -> int:
     chosen = rank_pairs(rows, args.count)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(stress_manifest_text(plan.manifest, chosen, out, args.count))
-    os.replace(tmp, out)
+    atomic_write_bytes(out, stress_manifest_text(plan.manifest, chosen, out, args.count).encode())
     for n in notes:
         _log("select-stress: " + n)
     print(f"select-stress: {len(chosen)} of {len(rows)} {'test' if splits else 'all'} pairs -> {out}")

@@ -149,7 +149,7 @@ def _exclude(task: ShardTask, journal_line: str, stage: str, exc: str, message: 
 # ------------------------------------------------------------------------------------- build
 def make_tasks(plan, out_dir: str, pair_timeout: float) -> list[ShardTask]:
     """One ShardTask per planned shard (deterministic shard -> pairs assignment)."""
-    m = plan.manifest
+    m, manifest_hash = plan.manifest, plan.manifest_hash
     tasks = []
     for sh in plan.shards:
         chars = sorted({s.character for s in sh.sources})
@@ -161,7 +161,7 @@ def make_tasks(plan, out_dir: str, pair_timeout: float) -> list[ShardTask]:
             characters={c: plan.characters[c] for c in chars},
             motions={c: plan.motions[c] for c in clips},
             pairs_cfg=m.pairs, motions_cfg=m.motions, strict_weights=m.characters["strict_weights"],
-            geometry=m.geometry, seed=m.seed, manifest_hash=plan.manifest_hash, pair_timeout=pair_timeout,
+            geometry=m.geometry, seed=m.seed, manifest_hash=manifest_hash, pair_timeout=pair_timeout,
             failpoints=os.environ.get("DATAGEN_FAILPOINT", "")))
     return tasks
 
@@ -186,15 +186,14 @@ def build(plan, out: Path, jobs: int = 1, backend: str = "local", scheduler: str
           pair_timeout: float = 300.0, force: bool = False, quiet: bool = True, progress_cls=None,
           summary=None) -> int:
     """Build every shard of ``plan`` into ``out``; returns the exit status (0, or 3 if pairs failed)."""
-    from ..shards.writer import ShardInfo, marker_path, temp_files, write_failures, write_index
+    from ..shards.writer import ShardInfo, atomic_write_bytes, marker_path, temp_files, write_failures, write_index
 
     for tmp in temp_files(out):  # leftovers of a killed run: never visible as shards
         tmp.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    build_json = out / "build.json"  # what built this folder (the audit reads it)
-    tmp = build_json.with_name(".build.json.tmp")
-    tmp.write_text(json.dumps({"manifest": str(plan.manifest.path), "manifest_hash": plan.manifest_hash}, indent=1))
-    os.replace(tmp, build_json)
+    # what built this folder (the audit reads it)
+    atomic_write_bytes(out / "build.json", json.dumps({"manifest": str(plan.manifest.path),
+                                                       "manifest_hash": plan.manifest_hash}, indent=1).encode())
     tasks = make_tasks(plan, str(out), pair_timeout)
     if force:
         for t in tasks:

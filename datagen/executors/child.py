@@ -46,9 +46,9 @@ def build_shard(task, journal=None) -> dict:
     """Compute and write one shard. Returns the ShardResult fields as a dict."""
     from ..inputs import ShardInputs, pair_rng, source_rng
     from ..manifest import SourceSpec
-    from ..pair import PairParams, Skinner, StageTimer, make_pair, make_source
+    from ..pair import PairParams, StageTimer, make_pair, make_source
     from ..shards.schema import SchemaMeta
-    from ..shards.writer import write_marker, write_shard
+    from ..shards.writer import atomic_write_bytes, write_marker, write_shard
     from .base import failures_file
 
     journal = journal or _Journal(os.devnull)
@@ -74,8 +74,8 @@ def build_shard(task, journal=None) -> dict:
         journal.mark("source " + s.source_id)
         try:
             with timer("load_character"):
-                c = inputs.character(s.character)
-            skinner = Skinner(c, params.skinning)
+                inputs.character(s.character)
+            skinner = inputs.skinner(s.character, params.skinning)
             rng = source_rng(task.seed, split, s.source_id)
             src = make_source(skinner, inputs.pose(s.character, s.source, rng), params, rng, timer)
         except Exception as e:
@@ -101,10 +101,7 @@ def build_shard(task, journal=None) -> dict:
     with timer("write"):
         info = write_shard(records, task.path, meta)
     failures.sort(key=lambda f: f["pair_id"])
-    ff = failures_file(task)
-    tmp = ff.with_name(ff.name + ".tmp")
-    tmp.write_text(json.dumps({"failures": failures}))
-    os.replace(tmp, ff)
+    atomic_write_bytes(failures_file(task), json.dumps({"failures": failures}).encode())
     write_marker(task.path, info)  # last: the shard is complete
     return {"name": task.name, "rows": info.rows, "bytes": info.bytes, "sha256": info.sha256,
             "failures": failures, "seconds": timer.seconds}

@@ -100,7 +100,10 @@ def _commit(tmp: Path, path: Path) -> None:
     _fsync_dir(path.parent)
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see the old file or the whole new one: a
+    ``temp_path`` file (which ``temp_files`` finds after a crash), fsynced, then renamed."""
+    path = Path(path)
     tmp = temp_path(path)
     try:
         with open(tmp, "wb") as f:
@@ -142,16 +145,15 @@ def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int) -> S
     return info
 
 
-def write_shard(records, path: str | os.PathLike, schema_meta: SchemaMeta | pa.Schema,
+def write_shard(records, path: str | os.PathLike, schema_meta: SchemaMeta,
                 row_group_rows: int = ROW_GROUP_ROWS) -> ShardInfo:
     """Write ``records`` (PairRecords, in order) as one shard at ``path``, atomically.
 
-    ``schema_meta`` gives the sizes, point dtype and manifest hash (or is a schema from
-    ``arrow_schema``). Raises ValueError (naming pair and field) on a record of the wrong shape;
-    then nothing is written and an existing ``path`` is left untouched.
+    ``schema_meta`` gives the sizes, point dtype and manifest hash. Raises ValueError (naming
+    pair and field) on a record of the wrong shape; then nothing is written and an existing
+    ``path`` is left untouched.
     """
-    schema = schema_meta.schema() if isinstance(schema_meta, SchemaMeta) else schema_meta
-    table = records_to_table(records, schema)
+    table = records_to_table(records, schema_meta.schema())
     return _write_parquet_atomic(table, Path(path), row_group_rows)
 
 
@@ -168,7 +170,7 @@ def write_marker(path: str | os.PathLike, info: ShardInfo) -> Path:
     body = {"shard": path.name, "rows": int(info.rows), "bytes": int(info.bytes), "sha256": info.sha256,
             "schema_version": SCHEMA_VERSION}
     out = marker_path(path)
-    _atomic_write_bytes(out, (json.dumps(body, sort_keys=True, indent=1) + "\n").encode())
+    atomic_write_bytes(out, (json.dumps(body, sort_keys=True, indent=1) + "\n").encode())
     return out
 
 
@@ -249,7 +251,7 @@ def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path
     body = {"schema_version": SCHEMA_VERSION, "rows": sum(splits.values()), "splits": splits,
             "shards": shards, "failures": failures}
     out = out_dir / INDEX_NAME
-    _atomic_write_bytes(out, (json.dumps(body, indent=1) + "\n").encode())
+    atomic_write_bytes(out, (json.dumps(body, indent=1) + "\n").encode())
     return out
 
 
