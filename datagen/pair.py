@@ -36,7 +36,7 @@ from . import constants
 from .assets.character import Character
 from .assets.motion import Pose
 from .geometry import correspond, cylinders, fps, normalize, sampling, skinning
-from .geometry.transforms import apply
+from .geometry.transforms import apply, kabsch
 from .record import PairRecord
 from .wrap import wrap_mesh
 
@@ -125,9 +125,10 @@ class Source:
     proj: np.ndarray
 
 
-def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random.Generator,
-                timer: StageTimer | None = None) -> Source:
-    """Stages 1 (source side) and 3-7. ``pose`` holds one pose."""
+def source_mesh(skinner: Skinner, pose: Pose, params: PairParams, timer: StageTimer | None = None):
+    """Stages 1 (source side) and 3: the skinned source and its wrap (the clean mesh itself when
+    wrap is off). ``pose`` holds one pose -> (globals (k, 4, 4), vertices (v, 3), wrap vertices,
+    wrap faces, wrap seconds)."""
     timer = timer or StageTimer()
     c = skinner.character
     with timer("skin"):
@@ -136,9 +137,16 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
     with timer("wrap"):
         if params.wrap:
             w = wrap_mesh(verts, c.faces, params.alpha, params.offset)
-            wv, wf, secs = w.vertices, w.faces, w.seconds
-        else:
-            wv, wf, secs = verts, c.faces, 0.0
+            return g, verts, w.vertices, w.faces, w.seconds
+    return g, verts, verts, c.faces, 0.0
+
+
+def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random.Generator,
+                timer: StageTimer | None = None) -> Source:
+    """Stages 1 (source side) and 3-7. ``pose`` holds one pose."""
+    timer = timer or StageTimer()
+    c = skinner.character
+    g, verts, wv, wf, secs = source_mesh(skinner, pose, params, timer)
     with timer("sample"):
         pts, nrm, _, _ = sampling.sample_surface(wv, wf, params.n_points, rng)
     with timer("correspond"):
@@ -166,12 +174,7 @@ def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
         n = n / np.where(length == 0, 1.0, length) * np.sqrt(length)  # normal, edge-length units
         return np.concatenate([c, n[:, None]], axis=1)  # (m, 4, 3)
 
-    a, b = frame_points(src_tri), frame_points(tgt_tri)
-    h = np.einsum("mpi,mpj->mij", a, b)  # (m, 3, 3)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
-    vt[:, 2] *= d[:, None]
-    return np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)
+    return kabsch(frame_points(src_tri), frame_points(tgt_tri))
 
 
 def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng: np.random.Generator,

@@ -51,7 +51,7 @@ from datagen.assets.motion import Motion, Pose
 from datagen.assets.skeleton_maps import detect_convention, to_canonical
 from datagen.constants import EPS_LENGTH
 from datagen.errors import ConfigError, RetargetError
-from datagen.geometry.transforms import matrix_to_quat, matrix_to_trs, quat_to_matrix, rotation_between
+from datagen.geometry.transforms import kabsch, matrix_to_quat, matrix_to_trs, quat_to_matrix, rotation_between
 
 # Rest-pose degeneracy: the zero pose counts as degenerate when the second singular value of
 # its centred mapped joint positions is below this fraction of the first (a line, not a body).
@@ -189,19 +189,6 @@ def _aims(j: int, kids: list[list[int]], mapped: dict[int, int], ok) -> list[int
     return out
 
 
-def _kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Rotations taking unit directions a onto b in the weighted least-squares sense.
-
-    a : (..., n, 3), b : (..., n, 3) float64; w : (n,) float64 weights -> (..., 3, 3)
-    """
-    h = np.einsum("n,...ni,...nj->...ij", w, a, b)  # (..., 3, 3) weighted covariance
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
-    fix = np.ones(h.shape[:-2] + (3,))
-    fix[..., 2] = np.where(d == 0, 1.0, d)
-    return np.swapaxes(vt, -1, -2) @ (fix[..., :, None] * np.swapaxes(u, -1, -2))
-
-
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), EPS_LENGTH)
 
@@ -303,8 +290,8 @@ def retarget(motion: Motion, character: Character, frames: Sequence[int] | np.nd
             if len(aims) > 1 and min(_spread(db), _spread(dr)) > COLLINEAR_AIM_RATIO:
                 # weights: squared character bone lengths, so the fit minimizes position error
                 w = np.sum((bind_p[aims] - bind_p[j]) ** 2, axis=-1)  # (n,)
-                align[j] = _kabsch(db, dr, w)
-                target = _kabsch(np.broadcast_to(db, dc.shape), dc, w)  # (t, 3, 3)
+                align[j] = kabsch(db, dr, w)
+                target = kabsch(np.broadcast_to(db, dc.shape), dc, w)  # (t, 3, 3)
             else:
                 main = int(np.argmax([_subtree_size(a, kids) for a in aims]))
                 align[j] = quat_to_matrix(rotation_between(db[main], dr[main]))

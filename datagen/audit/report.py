@@ -113,8 +113,7 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
     """
     from ..geometry.transforms import apply
     from ..inputs import ShardInputs, pair_rng, source_rng
-    from ..pair import PairParams, make_pair, make_source
-    from ..wrap import wrap_mesh
+    from ..pair import PairParams, make_pair, make_source, source_mesh
 
     m = plan.manifest
     params = PairParams.from_manifest(m.geometry, m.pairs["skinning"])
@@ -156,10 +155,8 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
                 if target_side:
                     src = make_source(sk, pose, params, rng)
                     verts, wv, wf, wsec = src.vertices, src.wrap_vertices, src.wrap_faces, src.wrap_seconds
-                else:  # the same calls make_source starts with: skin, then wrap
-                    verts = sk.vertices(sk.globals(pose)[0][None])[0]
-                    w = wrap_mesh(verts, c.faces, params.alpha, params.offset) if params.wrap else None
-                    wv, wf, wsec = (w.vertices, w.faces, w.seconds) if w else (verts, c.faces, 0.0)
+                else:  # make_source's first stages only: skin, then wrap
+                    _, verts, wv, wf, wsec = source_mesh(sk, pose, params)
             except DatagenError as e:
                 notes.append(f"source {spec.source_id}: {type(e).__name__}: {e}")
                 continue

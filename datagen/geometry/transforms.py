@@ -177,3 +177,19 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         xyz = np.where(anti[..., None], alt, xyz)
         w = np.where(anti, 0.0, w)
     return quat_normalize(np.concatenate([w[..., None], xyz], axis=-1))
+
+
+def kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Rotations taking point sets a onto b in the (weighted) least-squares sense (no reflection).
+
+    a : (..., n, 3), b : (..., n, 3) float64; w : (n,) float64 weights or None -> (..., 3, 3)
+    """
+    if w is None:
+        h = np.einsum("...ni,...nj->...ij", a, b)  # (..., 3, 3) covariance
+    else:
+        h = np.einsum("n,...ni,...nj->...ij", w, a, b)  # (..., 3, 3) weighted covariance
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
+    fix = np.ones(h.shape[:-2] + (3,))
+    fix[..., 2] = np.where(d == 0, 1.0, d)
+    return np.swapaxes(vt, -1, -2) @ (fix[..., :, None] * np.swapaxes(u, -1, -2))
