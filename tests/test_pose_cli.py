@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.assets.pose_io import parse_pose, read_pose_json, vertex_normals, write_mesh
+from datagen.assets.pose_io import parse_pose, read_pose_json, write_mesh
+from datagen.geometry.sampling import vertex_normals
 from datagen.cli import main
 from datagen.errors import AssetError
 

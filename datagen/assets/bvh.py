@@ -434,8 +434,8 @@ def quat_to_euler_precise(q: np.ndarray, order: str) -> np.ndarray:
     """Inverse of ``euler_to_quat`` for three distinct axes -> (..., 3) degrees in (-180, 180].
 
     q : (..., 4) float64 unit quaternions, w first.
-    Like ``transforms.quat_to_euler`` but the middle angle comes from ``atan2(sin, cos)``
-    instead of ``arcsin`` (which loses half the digits near +-90 degrees) and the last angle is
+    The middle angle comes from ``atan2(sin, cos)`` rather than ``arcsin`` (which loses half
+    the digits near +-90 degrees) and the last angle is
     solved given the first, so the angles recompose to the rotation to float precision even
     at and near gimbal lock; the writer needs that to round-trip to the printed digits.
     """

@@ -53,8 +53,8 @@ SUPPORTED_REQUIRED_PREFIXES = ("KHR_materials_",)
 # (it costs nothing in the file, so its count is checked against this instead).
 MAX_IMPLICIT_ACCESSOR_BYTES = 256 << 20
 
-_GLB_MAGIC = 0x46546C67  # b"glTF"
-_CHUNK_JSON, _CHUNK_BIN = 0x4E4F534A, 0x004E4942
+GLB_MAGIC = 0x46546C67  # b"glTF"
+CHUNK_JSON, CHUNK_BIN = 0x4E4F534A, 0x004E4942
 _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _NORM = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
 _NCOMP = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
@@ -80,10 +80,10 @@ def parse_container(data: bytes, path: str) -> tuple[dict, bytes | None]:
                                              f"only {length - off - 8} remain")
             chunk = data[off + 8: off + 8 + clen]
             if doc is None:
-                if ctype != _CHUNK_JSON:
+                if ctype != CHUNK_JSON:
                     raise AssetFormatError(path, f"first GLB chunk is type {ctype:#x}; expected JSON")
                 doc = _json(chunk, path)
-            elif ctype == _CHUNK_BIN and binchunk is None:
+            elif ctype == CHUNK_BIN and binchunk is None:
                 binchunk = chunk
             off += 8 + clen
         if doc is None:

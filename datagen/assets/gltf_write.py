@@ -17,6 +17,8 @@ import struct
 
 import numpy as np
 
+from .gltf import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC
+
 _ARRAY_BUFFER = 34962
 _ELEMENT_ARRAY_BUFFER = 34963
 _FLOAT, _UBYTE, _USHORT, _UINT = 5126, 5121, 5123, 5125
@@ -90,7 +92,6 @@ def encode_skinned_glb(*, vertices: np.ndarray, normals: np.ndarray, faces: np.n
     a_idx = add(f.astype(np.uint32).reshape(-1), _UINT, "SCALAR", _ELEMENT_ARRAY_BUFFER)
     # glTF matrices are column-major: write each matrix transposed
     a_ibm = add(np.transpose(ibm, (0, 2, 1)).astype(np.float32).reshape(k, 16), _FLOAT, "MAT4", None)
-    accessors[a_ibm]["count"] = k
 
     nodes = []
     for j in range(k):
@@ -125,5 +126,5 @@ def encode_skinned_glb(*, vertices: np.ndarray, normals: np.ndarray, faces: np.n
     js += b" " * ((-len(js)) % 4)
     bin_ = b"".join(blobs)
     total = 12 + 8 + len(js) + 8 + len(bin_)
-    return (struct.pack("<III", 0x46546C67, 2, total) + struct.pack("<II", len(js), 0x4E4F534A) + js
-            + struct.pack("<II", len(bin_), 0x004E4942) + bin_)
+    return (struct.pack("<III", GLB_MAGIC, 2, total) + struct.pack("<II", len(js), CHUNK_JSON) + js
+            + struct.pack("<II", len(bin_), CHUNK_BIN) + bin_)

@@ -52,11 +52,8 @@ def _rotation_order(channels: tuple[str, ...]) -> str:
 
 
 def describe_motion(path: str) -> dict:
-    """Summary dict of a BVH clip (needs ``datagen.assets.bvh.read_bvh``)."""
-    try:
-        from .bvh import read_bvh  # written alongside; imported lazily
-    except ImportError as e:
-        raise UnsupportedAssetError(path, f"the BVH reader is not available ({e})") from None
+    """Summary dict of a BVH clip."""
+    from .bvh import read_bvh
 
     m = read_bvh(path)
     orders = Counter(_rotation_order(tuple(ch)) for ch in m.channels)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import AssetError, ConfigError
+from ..geometry.sampling import vertex_normals
 from .motion import Pose
 
 # a pose file is a few kB; refuse anything absurd before reading it
@@ -87,21 +88,6 @@ def read_pose_json(path: str | os.PathLike, character) -> Pose:
 
 def _reject_constant(name: str):
     raise ValueError(f"{name} is not allowed in a pose file")
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals. vertices : (v, 3) float64, faces : (f, 3) int -> (v, 3) float64.
-
-    Vertices no face references get zero normals.
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (f, 3), |fn| = 2 area
-    out = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(out, f[:, c], fn)
-    norm = np.linalg.norm(out, axis=1, keepdims=True)
-    return out / np.where(norm > 0, norm, 1.0)
 
 
 def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,

@@ -56,8 +56,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
+from ..geometry.sampling import vertex_normals
 from .character import Character
 from .motion import Motion
+from .weights import top_n
 
 # --- module constants (procedural defaults; not shared tolerances) -----------------------------
 PREFIX = "mixamorig:"
@@ -635,8 +637,7 @@ def skin_weights(body: Body, vertices: np.ndarray, faces: np.ndarray,
     for _ in range(WEIGHT_SMOOTH_ITERS):
         w = 0.5 * w + 0.5 * (adj @ w) / deg[:, None]
     # top-n, sorted by weight then joint index (deterministic)
-    order = np.lexsort((np.broadcast_to(np.arange(k), w.shape), -w), axis=1)[:, :n_influences]
-    wt = np.take_along_axis(w, order, axis=1)
+    order, wt = top_n(np.broadcast_to(np.arange(k), w.shape), w, n_influences)
     wt /= wt.sum(axis=1, keepdims=True)
     joints = np.where(wt > 0, order, 0).astype(np.int32)
     return joints, wt
@@ -645,16 +646,6 @@ def skin_weights(body: Body, vertices: np.ndarray, faces: np.ndarray,
 # ================================================================================================
 # character
 # ================================================================================================
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals. vertices (v, 3) float64, faces (f, 3) int -> (v, 3) float64."""
-    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
-                  vertices[faces[:, 2]] - vertices[faces[:, 0]])          # (f, 3), |fn| = 2 area
-    vn = np.zeros_like(vertices)
-    for c in range(3):
-        np.add.at(vn, faces[:, c], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-30)
-
 
 def generate_character(seed: int, name: str | None = None) -> Character:
     """A procedural rigged humanoid, exactly as ``write_character`` stores it and the loader reads it.

@@ -251,7 +251,7 @@ def retarget(motion: Motion, character: Character, frames: Sequence[int] | np.nd
                                    f"{character.joint_names[:5]}...); pass a joint map")
     k = character.n_joints
     parents = np.asarray(character.parents)
-    joint_depths(parents)  # validates the order
+    depth = joint_depths(parents)  # (k,); validates the order
     kids = _children(parents)
 
     # clip: posed world frames of the selected frames, and the rest reference
@@ -310,7 +310,7 @@ def retarget(motion: Motion, character: Character, frames: Sequence[int] | np.nd
 
     root_t = np.zeros((t, 3))
     if root == "keep":
-        top = min(mapping, key=lambda j: (_depth(j, parents), j))
+        top = min(mapping, key=lambda j: (depth[j], j))
         s = mapping[top]
         _, p0 = chain_fk(motion.parents, motion.rotations[:1], motion.translations[:1])
         ratio = _ratio(len_c, len_s, bind_p, rest_p)
@@ -363,10 +363,3 @@ def _subtree_size(j: int, kids: list[list[int]]) -> int:
         n += 1
         stack.extend(kids[stack.pop()])
     return n
-
-
-def _depth(j: int, parents: np.ndarray) -> int:
-    d = 0
-    while parents[j] >= 0:
-        j, d = parents[j], d + 1
-    return d

@@ -134,8 +134,6 @@ CONVENTIONS: dict[str, dict[str, str]] = {
     "rigify": _rigify(),
 }
 
-CANONICAL = frozenset(c for table in CONVENTIONS.values() for c in table.values())
-
 MIN_HITS = 3  # a convention needs at least this many of a skeleton's names to be detected
 
 

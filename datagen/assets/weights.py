@@ -33,15 +33,14 @@ def merge_duplicate_slots(joints: np.ndarray, weights: np.ndarray) -> tuple[np.n
     w = weights.copy()
     m = joints.shape[1]
     merged = 0
-    done = np.zeros(joints.shape, dtype=bool)  # (v, m) slot already folded into an earlier one
     for k in range(1, m):
         for i in range(k):
-            same = (joints[:, i] == joints[:, k]) & ~done[:, k] & (w[:, k] > 0)  # (v,)
+            # a slot already folded into an earlier one has weight 0 and is skipped
+            same = (joints[:, i] == joints[:, k]) & (w[:, k] > 0)  # (v,)
             if not same.any():
                 continue
             w[same, i] += w[same, k]
             w[same, k] = 0.0
-            done[same, k] = True
             merged += int(same.sum())
     return w, merged
 
@@ -110,9 +109,9 @@ def clean_weights(joints: np.ndarray, weights: np.ndarray, vertices: np.ndarray,
     n = min(MAX_INFLUENCES, m)
     total_before = weights.sum(axis=1)  # (v,)
     tj, tw = top_n(joints, weights, n)  # (v, n), (v, n)
-    truncated = int(np.count_nonzero(tw.sum(axis=1) < total_before - EPS_WEIGHT * np.maximum(total_before, 1.0)))
-
     sums = tw.sum(axis=1)  # (v,)
+    truncated = int(np.count_nonzero(sums < total_before - EPS_WEIGHT * np.maximum(total_before, 1.0)))
+
     zero = sums <= EPS_WEIGHT
     positive = ~zero
     off = positive & (np.abs(sums - 1.0) > WEIGHT_SUM_TOLERANCE)

@@ -104,26 +104,6 @@ def euler_to_quat(angles_deg: np.ndarray, order: str) -> np.ndarray:
     return q
 
 
-def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
-    """Inverse of ``euler_to_quat`` for a 3-axis order with distinct axes -> (..., 3) degrees."""
-    m = quat_to_matrix(q)
-    i, j, k = (_AXES[c] for c in order.upper())
-    if len({i, j, k}) != 3:
-        raise ValueError(f"order must name three distinct axes, got {order!r}")
-    sign = 1.0 if (j - i) % 3 == 1 else -1.0  # even permutation of XYZ
-    # R = R_i(a) R_j(b) R_k(c): m[i, k] = sign * sin(b)
-    sb = np.clip(sign * m[..., i, k], -1.0, 1.0)
-    b = np.arcsin(sb)
-    a = np.arctan2(-sign * m[..., j, k], m[..., k, k])
-    c = np.arctan2(-sign * m[..., i, j], m[..., i, i])
-    # gimbal lock: |cos b| ~ 0 -> put everything into a
-    lock = np.abs(sb) > 1 - 1e-12
-    if np.any(lock):
-        a = np.where(lock, np.arctan2(sign * m[..., k, j], m[..., j, j]), a)
-        c = np.where(lock, 0.0, c)
-    return np.degrees(np.stack([a, b, c], axis=-1))
-
-
 def trs_to_matrix(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Compose ``T @ R @ S``. t : (..., 3), q : (..., 4) w first, s : (..., 3) -> (..., 4, 4)."""
     t, s = np.asarray(t, dtype=np.float64), np.asarray(s, dtype=np.float64)
