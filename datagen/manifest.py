@@ -206,6 +206,12 @@ class PairSpec:
     target: PoseRef
     target_index: int
 
+    def record_ids(self) -> dict:
+        """The identity fields of this pair's ``PairRecord``."""
+        return {"pair_id": self.pair_id, "split": self.split, "character": self.character,
+                "source_motion": self.source.motion, "source_frame": int(self.source.frame),
+                "target_motion": self.target.motion, "target_frame": int(self.target.frame)}
+
 
 @dataclass(slots=True)
 class SourceSpec:

@@ -175,10 +175,7 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
                     prng = pair_rng(m.seed, p.pair_id)
                     tpose = poser.pose(spec.character, p.target, prng)
                     if stored is None:
-                        ids = {"pair_id": p.pair_id, "split": spec.split, "character": spec.character,
-                               "source_motion": spec.source.motion, "source_frame": int(spec.source.frame),
-                               "target_motion": p.target.motion, "target_frame": int(p.target.frame)}
-                        rec = make_pair(sk, src, tpose, params, prng, ids)
+                        rec = make_pair(sk, src, tpose, params, prng, p.record_ids())
                         got = {"target_anchors": rec.target_anchors, "completion_dist": rec.completion_dist,
                                "to_asset": rec.to_asset, "wrap_faces": rec.wrap_faces}
                     else:

@@ -78,14 +78,29 @@ def journal_file(task: ShardTask) -> Path:
 
 def completed_result(task: ShardTask) -> ShardResult | None:
     """The result of an already complete shard (marker verifies by hash), else None."""
-    from ..shards.writer import marker_valid, read_marker
+    from ..shards.writer import valid_marker
 
-    if not (task.path.exists() and marker_valid(task.path)):
+    mark = valid_marker(task.path) if task.path.exists() else None
+    if mark is None:
         return None
-    mark = read_marker(task.path)
     ff = failures_file(task)
     fails = json.loads(ff.read_text())["failures"] if ff.exists() else []
     return ShardResult(task.name, int(mark["rows"]), int(mark["bytes"]), mark["sha256"], fails, {}, True)
+
+
+def split_completed(tasks: list[ShardTask], on_result=None) -> tuple[list[ShardResult], list[ShardTask]]:
+    """(results of the already complete shards, reported to ``on_result``; the tasks to run).
+    Engines call it first, so that complete shards start no worker."""
+    results, todo = [], []
+    for t in tasks:
+        done = completed_result(t)
+        if done is None:
+            todo.append(t)
+            continue
+        results.append(done)
+        if on_result:
+            on_result(done)
+    return results, todo
 
 
 def run_for_shard(task: ShardTask) -> ShardResult:
@@ -138,9 +153,9 @@ def _exclude(task: ShardTask, journal_line: str, stage: str, exc: str, message: 
     if kind == "pair":
         ids = [ident]
     else:  # the source itself: all its pairs fail
-        ids = [p["pair_id"] for s in task.sources
-               if f"{s['character']}|{s['source']['motion']}:{s['source']['frame']}" == ident
-               for p in s["pairs"]]
+        from ..manifest import SourceSpec
+
+        ids = [p["pair_id"] for s in task.sources if SourceSpec.from_dict(s).source_id == ident for p in s["pairs"]]
     for pid in ids:
         task.exclude[pid] = {"pair_id": pid, "split": split, "stage": stage, "exception": exc,
                              "message": f"{kind} {message}"}

@@ -89,10 +89,7 @@ def build_shard(task, journal=None) -> dict:
             try:
                 rng = pair_rng(task.seed, p.pair_id)
                 tgt_pose = inputs.pose(s.character, p.target, rng)
-                ids = {"pair_id": p.pair_id, "split": split, "character": s.character,
-                       "source_motion": s.source.motion, "source_frame": int(s.source.frame),
-                       "target_motion": p.target.motion, "target_frame": int(p.target.frame)}
-                records.append(make_pair(skinner, src, tgt_pose, params, rng, ids, timer))
+                records.append(make_pair(skinner, src, tgt_pose, params, rng, p.record_ids(), timer))
             except Exception as e:
                 fail(p, timer.current or "pair", e)
 

@@ -15,7 +15,7 @@ worker processes.
 
 from __future__ import annotations
 
-from .base import ShardResult, ShardTask, completed_result, run_for_shard
+from .base import ShardResult, ShardTask, run_for_shard, split_completed
 
 
 # Our tasks babysit shard subprocesses, so on the LocalCluster we start, Dask's statistical
@@ -38,12 +38,7 @@ def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1
     import dask
     from dask.distributed import Client, LocalCluster, as_completed
 
-    results, todo = [], []
-    for t in tasks:
-        done = completed_result(t)
-        (todo.append(t) if done is None else results.append(done))
-        if done is not None and on_result:
-            on_result(done)
+    results, todo = split_completed(tasks, on_result)
     if not todo:
         return results
     with dask.config.set({} if scheduler else LOCAL_CLUSTER_CONFIG):

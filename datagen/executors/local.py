@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-from .base import ShardResult, ShardTask, completed_result, run_for_shard
+from .base import ShardResult, ShardTask, run_for_shard, split_completed
 
 
 def run_local(tasks: list[ShardTask], jobs: int = 1, on_result=None) -> list[ShardResult]:
     """Run every shard; complete shards are skipped without starting a worker."""
-    results, todo = [], []
-    for t in tasks:
-        done = completed_result(t)
-        if done is None:
-            todo.append(t)
-        else:
-            results.append(done)
-            if on_result:
-                on_result(done)
+    results, todo = split_completed(tasks, on_result)
     if not todo:
         return results
     if jobs == 1:

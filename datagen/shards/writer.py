@@ -186,19 +186,23 @@ def read_marker(path: str | os.PathLike) -> dict | None:
     return body
 
 
-def marker_valid(path: str | os.PathLike) -> bool:
-    """True when shard ``path`` is complete: its marker exists, names the current schema version,
-    and the file's size and sha256 (re-hashed now) match it."""
+def valid_marker(path: str | os.PathLike) -> dict | None:
+    """The marker of shard ``path`` when the shard is complete (the marker exists, names the
+    current schema version, and the file's size and sha256, re-hashed now, match it), else None."""
     path = Path(path)
     body = read_marker(path)
     if body is None or body.get("schema_version") != SCHEMA_VERSION:
-        return False
+        return None
     try:
-        if path.stat().st_size != body["bytes"]:
-            return False
-        return sha256_file(path) == body["sha256"]
+        ok = path.stat().st_size == body["bytes"] and sha256_file(path) == body["sha256"]
     except OSError:
-        return False
+        return None
+    return body if ok else None
+
+
+def marker_valid(path: str | os.PathLike) -> bool:
+    """True when shard ``path`` is complete (see ``valid_marker``)."""
+    return valid_marker(path) is not None
 
 
 # --- index and failures -------------------------------------------------------------------
