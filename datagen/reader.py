@@ -52,7 +52,7 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 from . import worker_shm
 from .record import FIELDS
 from .shards.schema import column_to_numpy
-from .shards.writer import FAILURES_NAME, INDEX_NAME, read_index
+from .shards.writer import INDEX_NAME, read_index, shard_files
 
 DEFAULT_BUFFER = 64  # rows held by each consumer's shuffle buffer
 READ_AHEAD = 2  # row groups decoded ahead of the consumer when there are no DataLoader workers
@@ -79,8 +79,7 @@ def discover_shards(root: str | os.PathLike, split=None) -> list[tuple[Path, str
     if (root / INDEX_NAME).is_file():
         found = [(root / s["path"], str(s["split"])) for s in read_index(root)["shards"]]
     else:
-        found = [(p, p.parent.name if p.parent != root else None) for p in sorted(root.rglob("*.parquet"))
-                 if p.name != FAILURES_NAME and not p.name.startswith(".")]
+        found = [(p, p.parent.name if p.parent != root else None) for p in shard_files(root)]
     if want is not None:
         known = {s for _, s in found}
         missing = want - known

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from datagen.constants import CYLINDER_RADIUS_RATIO, EPS_LENGTH
+from datagen.geometry.skinning import joint_depths
 
 __all__ = [
     "bone_tails",
@@ -40,11 +41,7 @@ def _check_parents(parents: np.ndarray, k: int) -> np.ndarray:
     par = np.asarray(parents, dtype=np.int64)
     if par.shape != (k,):
         raise ValueError(f"parents must be ({k},), got {par.shape}")
-    idx = np.arange(k)
-    if np.any((par >= idx) | (par < -1)):
-        bad = int(np.flatnonzero((par >= idx) | (par < -1))[0])
-        raise ValueError(f"parents must be topologically ordered (-1 <= parents[j] < j); "
-                         f"parents[{bad}] = {par[bad]}")
+    joint_depths(par)  # raises on a parent that does not come before its child
     return par
 
 
@@ -164,7 +161,9 @@ def bones(globals_: np.ndarray, parents: np.ndarray, rest_globals: np.ndarray | 
         raise ValueError(f"rest_globals must be {g.shape}, got {rest.shape}")
     tails = bone_tails(heads, parents, None if rest is None else rest[:, :3, 3])
     if rest is not None:
-        leaf = _main_child(_check_parents(parents, len(g))) < 0
+        par = _check_parents(parents, len(g))
+        leaf = np.ones(len(g), dtype=bool)
+        leaf[par[par >= 0]] = False  # (k,) joints without children
         rest_bones = np.concatenate([rest[:, :3, 3], bone_tails(rest[:, :3, 3], parents)], axis=1)
         moved = transform_bones(bone_rigid(rest, g), rest_bones)  # (k, 6)
         tails[leaf] = moved[leaf, 3:]

@@ -29,7 +29,7 @@ import pyarrow.parquet as pq
 from ..geometry.transforms import quat_to_matrix
 from ..record import FIELDS, PairRecord
 from .schema import SCHEMA_VERSION, arrow_schema, schema_metadata, table_to_arrays
-from .writer import FAILURES_NAME, FAILURES_SCHEMA, INDEX_NAME, read_index, sha256_file
+from .writer import FAILURES_SCHEMA, INDEX_NAME, read_index, sha256_file, shard_files
 
 # tolerances, per stored point dtype (float16 keeps ~3 significant digits: 0.5 mm on 1 m)
 NORMAL_TOL = {"float32": 1e-3, "float16": 5e-3}      # | |n| - 1 |
@@ -299,7 +299,7 @@ def validate_shard(path: str | Path, name: str | None = None, split: str | None 
 def _check_index(root: Path) -> tuple[list[Problem], list[tuple[Path, str | None]]]:
     """Index problems and the shards to validate, (path, split or None)."""
     problems = []
-    on_disk = sorted(p for p in root.rglob("*.parquet") if p.name != FAILURES_NAME and not p.name.startswith("."))
+    on_disk = shard_files(root)
     try:
         index = read_index(root)
     except FileNotFoundError:

@@ -63,6 +63,12 @@ def temp_path(path: str | os.PathLike) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+def shard_files(root: str | os.PathLike) -> list[Path]:
+    """Every shard file below ``root``, sorted (Parquet files other than failure tables and
+    hidden temporaries)."""
+    return sorted(p for p in Path(root).rglob("*.parquet") if p.name != FAILURES_NAME and not p.name.startswith("."))
+
+
 def temp_files(directory: str | os.PathLike) -> list[Path]:
     """Leftover temporary files under ``directory`` (recursively), e.g. after a ``kill -9``.
 
