@@ -45,7 +45,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from datagen.assets.bvh import chain_fk
-from datagen.geometry.skinning import joint_depths
+from datagen.geometry.skinning import bind_local_matrices, joint_depths
 from datagen.assets.character import Character
 from datagen.assets.motion import Motion, Pose
 from datagen.assets.skeleton_maps import detect_convention, to_canonical
@@ -204,12 +204,8 @@ def _spread(dirs: np.ndarray) -> float:
 def bind_locals(character: Character) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Bind-pose local TRS of each joint: ``L_j = inv(bind_global[parent]) @ bind_global[j]``,
     roots ``inv(base[j]) @ bind_global[j]`` -> t (k, 3), q (k, 4) w first, s (k, 3)."""
-    parents = np.asarray(character.parents)
-    parent_world = np.where((parents >= 0)[:, None, None], character.bind_global[np.maximum(parents, 0)],
-                            character.base)  # (k, 4, 4)
-    local = np.linalg.solve(parent_world, character.bind_global)  # (k, 4, 4)
     with np.errstate(divide="ignore", invalid="ignore"):  # matrix_to_quat's unused branches
-        return matrix_to_trs(local)
+        return matrix_to_trs(bind_local_matrices(character))
 
 
 def _polar_rotation(m: np.ndarray) -> np.ndarray:

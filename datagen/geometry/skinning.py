@@ -204,6 +204,16 @@ def _ops(*xs):
 # ------------------------------------------------------------------------------------------
 # forward kinematics
 # ------------------------------------------------------------------------------------------
+def bind_local_matrices(character) -> np.ndarray:
+    """Bind-pose local transforms ``inv(bind_global[parent]) @ bind_global[j]``, roots
+    ``inv(base[j]) @ bind_global[j]`` -> (k, 4, 4) float64."""
+    parents = np.asarray(character.parents, dtype=np.int64)
+    bind = np.asarray(character.bind_global, dtype=np.float64)
+    base = np.asarray(character.base, dtype=np.float64)
+    parent_g = np.where((parents >= 0)[:, None, None], bind[np.maximum(parents, 0)], base)  # (k, 4, 4)
+    return np.linalg.solve(parent_g, bind)
+
+
 def joint_depths(parents: np.ndarray) -> np.ndarray:
     """Depth of each joint (roots 0). parents : (k,) int, topologically ordered -> (k,) int64.
 
@@ -305,9 +315,7 @@ def character_pose_globals(character, pose, rest: str = "bind") -> np.ndarray:
         raise ValueError(f"pose.root_translation must be ({q.shape[0]}, 3), got {rt.shape}")
     base = np.asarray(character.base, dtype=np.float64)
     if rest == "bind":
-        bind = np.asarray(character.bind_global, dtype=np.float64)
-        parent_g = np.where((parents >= 0)[:, None, None], bind[np.maximum(parents, 0)], base)  # (k, 4, 4)
-        local = np.linalg.solve(parent_g, bind)  # (k, 4, 4) inv(parent) @ bind
+        local = bind_local_matrices(character)  # (k, 4, 4)
         with np.errstate(divide="ignore", invalid="ignore"):  # matrix_to_quat's unused branches
             t, r, s = matrix_to_trs(local)
         trs = trs_to_matrix(t, r, s)
