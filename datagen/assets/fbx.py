@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import AssetFormatError, SkinError
 from ..geometry.transforms import matrix_to_trs
 from .character import Character
-from .loader import bind_vs_rest, fill_unbound_binds, naming_convention, read_asset
+from .loader import bind_vs_rest, fill_unbound_binds, joint_at_or_above, naming_convention, read_asset
 from .weights import clean_weights
 
 FBX_TIMEOUT_S = 120.0  # the child extraction is killed (and the asset refused) after this long
@@ -214,9 +214,7 @@ def _assemble(raw: dict, path: str, sha: str, strict: bool) -> Character:
     k = len(jnodes)
     parents = np.full(k, -1, dtype=np.int32)
     for j, nd in enumerate(jnodes):
-        a = npar[nd]
-        while a >= 0 and a not in jindex:
-            a = npar[a]
+        a, _ = joint_at_or_above(npar[nd], npar, jindex)
         parents[j] = jindex[a] if a >= 0 else -1
     rest = world[jnodes]  # (k, 4, 4)
 
@@ -269,9 +267,7 @@ def _assemble(raw: dict, path: str, sha: str, strict: bool) -> Character:
             w = np.zeros((n, slots))
             j[rows, slot], w[rows, slot] = jcol, wcol
         else:
-            a = int(npar[node])
-            while a >= 0 and a not in jindex:
-                a = int(npar[a])
+            a, _ = joint_at_or_above(npar[node], npar, jindex)
             if a < 0:
                 counters["unattached_meshes"] += 1
                 continue

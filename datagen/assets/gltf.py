@@ -42,7 +42,7 @@ import numpy as np
 from ..errors import AssetFormatError, SkinError, UnsafeAssetError, UnsupportedAssetError
 from ..geometry.transforms import matrix_to_trs, trs_to_matrix
 from .character import Character
-from .loader import bind_vs_rest, fill_unbound_binds, naming_convention, read_asset
+from .loader import bind_vs_rest, fill_unbound_binds, joint_at_or_above, naming_convention, read_asset
 from .weights import clean_weights
 
 # Extensions that leave geometry decoding unchanged (or that we decode: mesh quantization).
@@ -445,10 +445,7 @@ def _load_gltf(path: str, strict: bool, scene: int | None) -> Character:
     parents = np.full(k, -1, dtype=np.int32)
     below_nonjoint = 0
     for j, nd in enumerate(jnodes):
-        a = parent[nd]
-        hops = 0
-        while a >= 0 and a not in jindex:
-            a, hops = parent[a], hops + 1
+        a, hops = joint_at_or_above(parent[nd], parent, jindex)
         if a >= 0:
             parents[j] = jindex[a]
             below_nonjoint += hops > 0
@@ -529,9 +526,7 @@ def _load_gltf(path: str, strict: bool, scene: int | None) -> Character:
     for ni in range(len(nodes)):
         if not in_scene[ni] or "mesh" not in nodes[ni] or "skin" in nodes[ni]:
             continue
-        a = ni
-        while a >= 0 and a not in jindex:
-            a = parent[a]
+        a, _ = joint_at_or_above(ni, parent, jindex)
         if a < 0:
             counters["unattached_meshes"] += 1
             continue

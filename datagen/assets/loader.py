@@ -71,6 +71,16 @@ def naming_convention(names: list[str]) -> str:
 
 
 # --- skeleton helpers shared by the readers ---------------------------------------------------
+def joint_at_or_above(node: int, node_parent, jindex: dict) -> tuple[int, int]:
+    """The nearest joint node at or above ``node`` in the node tree (-1 when there is none) and
+    the number of non-joint nodes passed on the way. node_parent : (n,) int, -1 for roots;
+    jindex : joint node -> joint index."""
+    a, hops = int(node), 0
+    while a >= 0 and a not in jindex:
+        a, hops = int(node_parent[a]), hops + 1
+    return a, hops
+
+
 def fill_unbound_binds(parents: np.ndarray, rest_global: np.ndarray, bind_global: np.ndarray,
                        bound: np.ndarray) -> np.ndarray:
     """Give joints without an inverse bind a bind transform that follows their parent rigidly.
