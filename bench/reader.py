@@ -132,6 +132,8 @@ def main() -> None:
             lines.append(f"- {dtype} points: {sizes[dtype] / args.rows / 1e6:.3f} MB per pair on disk "
                          f"({args.rows} pairs, generate + write {write_s:.1f} s)")
 
+        TARGET = 0.8  # issue 6: at least 0.8x of raw pyarrow throughput
+        missed = []  # (cell, best/best, paired) below TARGET
         rows_table = ["| storage | columns | reader | rows/s | decoded MB/s | vs pyarrow (best / best) | "
                       "vs pyarrow (median of paired rounds) |", "|---|---|---|---|---|---|---|"]
         for dtype in ("float32", "float16"):
@@ -146,6 +148,9 @@ def main() -> None:
                            + (", keep_float16" if keep else ""))
                     rows_table.append(f"| {dtype} | {label} | {how} | {rate:.0f} | {rate * mb:.0f} | "
                                       f"{rate / raw_rate:.2f}x | {ratio:.2f}x |")
+                    if min(rate / raw_rate, ratio) < TARGET:
+                        missed.append(f"{dtype} / {label} / {how}: {rate / raw_rate:.3f}x best/best, "
+                                      f"{ratio:.3f}x paired")
                 print(*rows_table[-1 - len(rates):], sep="\n", flush=True)
 
         rg_table = ["| row group rows | MB per pair | read_table rows/s | ms per uncached random row (one group) |",
@@ -169,6 +174,10 @@ def main() -> None:
         "through reused shared-memory segments, `datagen/worker_shm.py`); without workers the next two row groups are "
         "decoded by read-ahead threads.",
         "", *lines, "", *rows_table, "",
+        f"Target (issue 6): at least {TARGET}x of raw pyarrow on both ratios. "
+        + ("Met in every cell." if not missed else f"**Missed** in {len(missed)} of {len(rows_table) - 2 - 4} "
+           "reader cells this run: " + "; ".join(missed) + "."),
+        "",
         "Row-group size (float32, one shard; random access decodes a whole row group per row):", "", *rg_table,
     ])
     write_section("reader", body, "python bench/reader.py")
