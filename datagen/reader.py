@@ -22,7 +22,9 @@ each segment once, so steady state touches no fresh pages. Consumer-side tensors
 memory: a segment is not reused while any of its tensors is alive, so keeping a sample is safe
 (it only keeps that segment out of the worker's pool). Each worker decodes with its share of the
 cores as Arrow threads (C // W of C cores for W workers). Without workers, READ_AHEAD row groups
-are decoded by background threads while the consumer works.
+are decoded by background threads while the consumer works. Shards are memory-mapped (Arrow
+decompresses straight from the page cache, saving a copy of every compressed byte); they are
+written once by atomic rename, never rewritten in place, which a mapping would not survive.
 
 Splitting: the work unit is one Parquet row group (``writer.ROW_GROUP_ROWS`` rows). Per epoch the
 units are permuted (``seed``, ``epoch``) and dealt round-robin to ``world_size * num_workers``
@@ -136,7 +138,7 @@ class _Shards:
         shard, group, _ = self.units[u]
         pf = files.get(shard)
         if pf is None:
-            pf = files[shard] = pq.ParquetFile(self.paths[shard])
+            pf = files[shard] = pq.ParquetFile(self.paths[shard], memory_map=True)
         return pf.read_row_group(group, columns=self.columns, use_threads=_arrow_threads() > 1)
 
     def iter_units(self, units: list[int]):

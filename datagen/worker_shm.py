@@ -89,12 +89,15 @@ class _Segment:
         self.id, self.capacity = ident, capacity
         self.fd = os.memfd_create(f"datagen-sample-{ident}", os.MFD_CLOEXEC)
         os.ftruncate(self.fd, capacity)  # pages are allocated on first write only
-        self.mm = mmap.mmap(self.fd, capacity)
-        self.flags = np.frombuffer(self.mm, np.uint8, count=2)  # [held by worker, held by consumer]
+        self.mm = mmap.mmap(self.fd, capacity)  # mm[0]: held by the worker, mm[1]: held by the consumer
+
+    @property
+    def flags(self) -> tuple[int, int]:
+        return self.mm[0], self.mm[1]
 
     @property
     def free(self) -> bool:
-        return not (self.flags[0] or self.flags[1])
+        return not (self.mm[0] or self.mm[1])
 
 
 class _Pool:
@@ -102,19 +105,23 @@ class _Pool:
         self.pid = os.getpid()
         self.token = os.urandom(8).hex()  # tells this pool's segments from a reused pid's
         self.segments: list[_Segment] = []
+        self.by_capacity: dict[int, list[_Segment]] = {}
 
     def acquire(self, nbytes: int) -> _Segment | None:
         """The smallest free segment holding ``nbytes`` of data (a new one if none), marked held."""
-        fits = [s for s in self.segments if s.capacity - HEADER >= nbytes and s.free]
-        if fits:
-            seg = min(fits, key=lambda s: s.capacity)
-        elif len(self.segments) < MAX_SEGMENTS:
-            capacity = max(MIN_SEGMENT, 1 << (HEADER + nbytes - 1).bit_length())  # virtual; only used pages cost
-            seg = _Segment(len(self.segments), capacity)
+        need = max(MIN_SEGMENT, 1 << (HEADER + nbytes - 1).bit_length())  # virtual; only used pages cost
+        seg = None
+        for capacity in sorted(c for c in self.by_capacity if c >= need):
+            seg = next((s for s in self.by_capacity[capacity] if s.free), None)
+            if seg is not None:
+                break
+        if seg is None:
+            if len(self.segments) >= MAX_SEGMENTS:
+                return None
+            seg = _Segment(len(self.segments), need)
             self.segments.append(seg)
-        else:
-            return None
-        seg.flags[0] = 1
+            self.by_capacity.setdefault(need, []).append(seg)
+        seg.mm[0] = 1
         return seg
 
 
@@ -131,6 +138,8 @@ def _pool() -> _Pool:
 def _plan(value, cast: dict, offset: int):
     """(layout, end offset, [(offset, source, dtype, shape)]) of one value; arrays get data slots.
     An array's layout is ("t", offset, dtype.str, shape, size)."""
+    if type(value) is np.ndarray:  # the common case, first
+        return _slot(value, value.dtype, value.shape, cast, offset)
     first = value[0] if isinstance(value, Stack) else value
     if isinstance(first, torch.Tensor) and first.dtype not in _TORCH_OK:  # e.g. bfloat16: torch's transport
         return ("v", torch.stack(value) if isinstance(value, Stack) else value), offset, []
@@ -141,7 +150,8 @@ def _plan(value, cast: dict, offset: int):
     if isinstance(value, (np.ndarray, np.generic, torch.Tensor)):
         arr = _as_array(value)
         return _slot(arr, arr.dtype, arr.shape, cast, offset)
-    if isinstance(value, list) and any(isinstance(v, (torch.Tensor, np.ndarray, np.generic, list)) for v in value):
+    if isinstance(value, list) and value and not isinstance(value[0], str) and \
+            any(isinstance(v, (torch.Tensor, np.ndarray, np.generic, list)) for v in value):  # lists of names: as they are
         items, copies = [], []
         for v in value:
             lay, offset, c = _plan(v, cast, offset)
@@ -200,7 +210,7 @@ class SharedSample(dict):
                 not all(_unchanged(self[k], self._originals[k], lay) for k, lay in self._layout.items()):
             return dict, (dict(self),)  # changed since it was packed: a plain dict
         seg = self._seg
-        seg.flags[1] = 1  # the consumer holds it from now until its tensors are collected
+        seg.mm[1] = 1  # the consumer holds it from now until its tensors are collected
         return _rebuild, (self._pool.token, self._pool.pid, seg.fd, seg.id, seg.capacity, self._layout)
 
 
@@ -236,16 +246,15 @@ def share(sample: dict, cast: dict | None = None) -> dict:
     if seg is None:
         return sample
     holder = memoryview(seg.mm)[HEADER:HEADER + end]
-    weakref.finalize(holder, seg.flags.__setitem__, 0, 0)  # worker-side tensors gone -> byte 0 clear
-    data = np.frombuffer(holder, np.uint8)
+    weakref.finalize(holder, seg.mm.__setitem__, 0, 0)  # worker-side tensors gone -> byte 0 clear
     for offset, src, dtype, shape in copies:
-        dst = data[offset:offset + math.prod(shape) * dtype.itemsize].view(dtype).reshape(shape)  # (*shape,)
+        dst = np.ndarray(shape, dtype, buffer=holder, offset=offset)  # (*shape,), dropped right after
         if isinstance(src, Stack):
             for i, v in enumerate(src):
                 copy_into(dst[i, ...], _as_array(v))
         else:
             copy_into(dst, src)
-    del data
+        del dst
     out = {key: _unpack(lay, holder) for key, lay in layout.items()}
     return SharedSample(out)._attach(pool, seg, layout, dict(out))
 

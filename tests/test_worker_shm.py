@@ -59,24 +59,24 @@ def test_round_trip_and_ownership(in_worker):
     assert isinstance(shared, worker_shm.SharedSample)
     _check(shared, src, cast_f16=True)
     seg = shared._seg
-    assert seg.flags.tolist() == [1, 0]
+    assert seg.flags == (1, 0)
     received = pickle.loads(pickle.dumps(shared))  # what the DataLoader queue does
     assert type(received) is dict
     _check(received, src, cast_f16=True)
-    assert seg.flags.tolist() == [1, 1]
+    assert seg.flags == (1, 1)
     keep_worker = shared["idx"]
     del shared
-    assert seg.flags.tolist() == [1, 1]  # a worker-side tensor alive holds it too
+    assert seg.flags == (1, 1)  # a worker-side tensor alive holds it too
     del keep_worker
-    assert seg.flags.tolist() == [0, 1]  # the consumer still holds it: not reusable
+    assert seg.flags == (0, 1)  # the consumer still holds it: not reusable
     other = worker_shm.share(_sample(np.random.default_rng(1)))
     assert other._seg is not seg
     _check(received, src, cast_f16=True)  # untouched by the second sample
     keep = received["rigid"]
     del received
-    assert seg.flags.tolist() == [0, 1]  # one tensor alive is enough to hold the segment
+    assert seg.flags == (0, 1)  # one tensor alive is enough to hold the segment
     del keep
-    assert seg.flags.tolist() == [0, 0]
+    assert seg.flags == (0, 0)
     again = worker_shm.share(_sample(np.random.default_rng(2)))
     assert again._seg is seg  # reused, not a fresh segment
 
