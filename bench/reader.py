@@ -28,7 +28,7 @@ from datagen.shards.validate import synthetic_record  # noqa: E402
 
 JOINTS = 67
 ROWS_PER_SHARD = 32
-REPEATS = 9
+REPEATS = 15
 POINT_COLUMNS = ["source_points", "anchor_idx", "target_anchors", "target_points", "completion_anchors"]
 
 
@@ -172,7 +172,7 @@ def main() -> None:
         "torch intra-op threads 1; "
         "workers persistent and warmed by one epoch (steady state, no start-up; samples reach the consumer "
         "through reused shared-memory segments, `datagen/worker_shm.py`); without workers the next two row groups are "
-        "decoded by read-ahead threads.",
+        "decoded by read-ahead threads. The reader memory-maps the shards; read_table runs with its defaults.",
         "", *lines, "", *rows_table, "",
         f"Target (issue 6): at least {TARGET}x of raw pyarrow on both ratios. "
         + ("Met in every cell." if not missed else f"**Missed** in {len(missed)} of {len(rows_table) - 2 - 4} "
