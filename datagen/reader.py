@@ -24,7 +24,9 @@ memory: a segment is not reused while any of its tensors is alive, so keeping a 
 cores as Arrow threads (C // W of C cores for W workers). Without workers, READ_AHEAD row groups
 are decoded by background threads while the consumer works. Shards are memory-mapped (Arrow
 decompresses straight from the page cache, saving a copy of every compressed byte); they are
-written once by atomic rename, never rewritten in place, which a mapping would not survive.
+written once by atomic rename, never rewritten in place, which a mapping would not survive. Each
+reading thread keeps at most OPEN_SHARDS shards open (least recently used closed first), so a
+dataset of thousands of shards does not exhaust file descriptors.
 
 Splitting: the work unit is one Parquet row group (``writer.ROW_GROUP_ROWS`` rows). Per epoch the
 units are permuted (``seed``, ``epoch``) and dealt round-robin to ``world_size * num_workers``
@@ -58,6 +60,7 @@ from .shards.writer import INDEX_NAME, read_index, shard_files
 
 DEFAULT_BUFFER = 64  # rows held by each consumer's shuffle buffer
 READ_AHEAD = 2  # row groups decoded ahead of the consumer when there are no DataLoader workers
+OPEN_SHARDS = 16  # shards each reading thread keeps open (file descriptor + mapping), least recently used out
 
 
 # --- shard discovery ------------------------------------------------------------------------
@@ -134,11 +137,14 @@ class _Shards:
         """Row group ``u`` (the selected columns) as decoded by Arrow."""
         if self._pid != os.getpid():
             self._local, self._pid = threading.local(), os.getpid()
-        files = self._local.__dict__.setdefault("files", {})  # a ParquetFile is used by one thread
+        files = self._local.__dict__.setdefault("files", collections.OrderedDict())  # one thread's, LRU
         shard, group, _ = self.units[u]
-        pf = files.get(shard)
+        pf = files.pop(shard, None)
         if pf is None:
-            pf = files[shard] = pq.ParquetFile(self.paths[shard], memory_map=True)
+            pf = pq.ParquetFile(self.paths[shard], memory_map=True)
+            while len(files) >= OPEN_SHARDS:
+                files.popitem(last=False)  # closed once unreferenced (decoded tables keep their memory)
+        files[shard] = pf
         return pf.read_row_group(group, columns=self.columns, use_threads=_arrow_threads() > 1)
 
     def iter_units(self, units: list[int]):

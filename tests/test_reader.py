@@ -303,3 +303,35 @@ def test_workers_split_the_cores_between_their_arrow_threads(shards32, workers):
     ds = _ArrowThreads(PairDataset(root, split="train", columns=["pair_id"], world_size=1, rank=0))
     got = list(DataLoader(ds, batch_size=None, num_workers=workers))
     assert got == [max(1, cores // workers)] * workers
+
+
+def _open_shard_fds(root: Path) -> int:
+    fd_dir = Path("/proc/self/fd")
+    count = 0
+    for fd in fd_dir.iterdir():
+        try:
+            count += str(Path(fd).readlink()).startswith(str(root))
+        except OSError:
+            pass
+    return count
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc to count open files")
+def test_open_shards_are_bounded(tmp_path, monkeypatch):
+    """Thousands of shards must not mean thousands of open files per reading thread."""
+    import datagen.reader as reader
+
+    meta = SchemaMeta(N, A, C, "float32", "h")
+    rng = np.random.default_rng(3)
+    infos = [write_shard([synthetic_record(f"s{s}|a:0|b:1|lbs", rng, N, A, C, n_joints=3)],
+                         tmp_path / "train" / shard_name(s), meta) for s in range(12)]
+    write_index(tmp_path, {"train": infos})
+    monkeypatch.setattr(reader, "OPEN_SHARDS", 3)
+    ds = PairMapDataset(tmp_path)  # reads in the calling thread
+    seen = []
+    for i in range(len(ds)):
+        seen.append(ds[i]["pair_id"])
+        assert _open_shard_fds(tmp_path) <= 3
+    assert seen == [f"s{s}|a:0|b:1|lbs" for s in range(12)]
+    assert sorted(s["pair_id"] for s in PairDataset(tmp_path, seed=1)) == sorted(seen)  # read-ahead threads too
+    assert _open_shard_fds(tmp_path) <= 3 * (1 + reader.READ_AHEAD)
