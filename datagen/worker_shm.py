@@ -17,6 +17,10 @@ Ownership, two flag bytes at the start of each segment:
   cleared by the consumer when the last tensor rebuilt from it is garbage-collected.
 The worker reuses a segment only when both bytes are 0; each byte has one writer at a time.
 
+The consumer keeps its mappings (up to CONSUMER_CACHE_BYTES of address space). Those of exited
+workers are dropped when a new worker's first sample arrives: after the last epoch, its workers'
+segments stay mapped (and their pages in memory) until the next workers start or the process exits.
+
 A ``SharedSample`` behaves as the sample dict inside the worker. If worker-side code replaces its
 values before it is sent, it pickles as a plain dict (torch's transport, correct but slower).
 """
@@ -40,7 +44,27 @@ HEADER = 64  # flag bytes, then data at a cache-line boundary
 ALIGN = 64  # every array starts at a multiple of this
 MIN_SEGMENT = 1 << 16
 MAX_SEGMENTS = 256  # per worker (one fd each); with all held (e.g. a big shuffle buffer), torch's transport
-CONSUMER_CACHE_BYTES = 1 << 30  # address space of segments the consumer keeps mapped (LRU)
+
+
+def _address_budget() -> int:
+    """Address space of segments the consumer keeps mapped (LRU beyond it): 64 GiB, a quarter of
+    an address-space limit (``ulimit -v``) if lower. Address space, not memory: the pages belong to
+    the workers' segments either way, so the budget only has to cover every live worker's pool
+    (up to MAX_SEGMENTS each; ~100 segments of 4 MiB per worker at full size with the default
+    shuffle buffer) to keep steady state free of re-mapping."""
+    budget = 1 << 36
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+        if soft != resource.RLIM_INFINITY:
+            budget = min(budget, soft // 4)
+    except (ImportError, OSError, ValueError):
+        pass
+    return budget
+
+
+CONSUMER_CACHE_BYTES = _address_budget()
 
 _TORCH = {np.dtype(k).str: v for k, v in {
     np.float16: torch.float16, np.float32: torch.float32, np.float64: torch.float64, np.int8: torch.int8,
