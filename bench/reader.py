@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -79,6 +80,46 @@ def make_pass(root: Path, columns, workers: int, batch: int | None, keep_float16
     return one
 
 
+def make_probe(root: Path, columns, copy: bool):
+    """A diagnostic epoch function like ``make_pass`` (2 persistent workers) without PairDataset:
+    each worker decodes its share of the row groups (memory-mapped, one Arrow thread) and sends one
+    int per row; with ``copy`` it also copies every fixed-size column's values once, into a ring of
+    buffers holding as many rows as the reader's shuffle buffer (memory the rows would live in): the
+    least any multi-process reader has to do to get rows out of Arrow's memory."""
+    from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+
+    from datagen.reader import DEFAULT_BUFFER
+
+    groups = [(str(p), g) for p in sorted((root / "train").glob("*.parquet"))
+              for g in range(pq.ParquetFile(p).metadata.num_row_groups)]
+
+    class Probe(IterableDataset):
+        def __iter__(self):
+            info = get_worker_info()
+            files, ring = {}, {}
+            for i, (path, g) in enumerate(groups[info.id::info.num_workers]):
+                pf = files.get(path) or files.setdefault(path, pq.ParquetFile(path, memory_map=True))
+                table = pf.read_row_group(g, columns=columns, use_threads=False)
+                if copy:
+                    slot = i % max(1, DEFAULT_BUFFER // table.num_rows)
+                    for name, col in zip(table.column_names, table.columns):
+                        if pa.types.is_fixed_size_list(col.type):
+                            values = col.chunk(0).values.to_numpy(zero_copy_only=False)
+                            dst = ring.get((slot, name))
+                            if dst is None or dst.shape != values.shape or dst.dtype != values.dtype:
+                                dst = ring[slot, name] = np.empty_like(values)
+                            np.copyto(dst, values)
+                yield from range(table.num_rows)
+
+    loader = DataLoader(Probe(), batch_size=None, num_workers=2, persistent_workers=True)
+
+    def one() -> int:
+        return sum(1 for _ in loader)
+
+    one()
+    return one
+
+
 def measure(root: Path, cols, float16: bool) -> tuple[float, float, dict]:
     """Raw pyarrow and each reader variant, interleaved round by round: (raw rows/s, decoded bytes
     per row, {variant: (rows/s, paired ratio)}), rows/s the best of REPEATS rounds, the paired
@@ -87,7 +128,9 @@ def measure(root: Path, cols, float16: bool) -> tuple[float, float, dict]:
     if float16:  # the same without the float32 conversion: what pyarrow returns too
         variants += [(0, None, True), (2, None, True)]
     passes = {v: make_pass(root, cols, *v) for v in variants}
-    raw, times = [], {v: [] for v in variants}
+    if cols is None:  # where the 2-worker time goes (diagnostics, no target)
+        passes.update({("probe", copy): make_probe(root, cols, copy) for copy in (False, True)})
+    raw, times = [], {v: [] for v in passes}
     rows = nbytes = 0
     for _ in range(REPEATS):
         t0 = time.perf_counter()
@@ -133,7 +176,7 @@ def main() -> None:
                          f"({args.rows} pairs, generate + write {write_s:.1f} s)")
 
         TARGET = 0.8  # issue 6: at least 0.8x of raw pyarrow throughput
-        missed = []  # (cell, best/best, paired) below TARGET
+        missed, cells = [], 0  # reader cells below TARGET (best/best, paired), and all of them
         rows_table = ["| storage | columns | reader | rows/s | decoded MB/s | vs pyarrow (best / best) | "
                       "vs pyarrow (median of paired rounds) |", "|---|---|---|---|---|---|---|"]
         for dtype in ("float32", "float16"):
@@ -143,11 +186,18 @@ def main() -> None:
                 mb = per_row / 1e6  # decoded (stored dtype) MB per row
                 rows_table.append(f"| {dtype} | {label} | pyarrow read_table | {raw_rate:.0f} | {raw_rate * mb:.0f} | 1.00x "
                                   "| 1.00x |")
-                for (workers, batch, keep), (rate, ratio) in rates.items():
-                    how = (f"PairDataset, {workers} workers" + (f", batch {batch} + collate" if batch else "")
-                           + (", keep_float16" if keep else ""))
+                for v, (rate, ratio) in rates.items():
+                    if v[0] == "probe":
+                        how = "diagnostic: 2 workers decode, send one int per row" + (", copy stored bytes once" if v[1] else "")
+                    else:
+                        workers, batch, keep = v
+                        how = (f"PairDataset, {workers} workers" + (f", batch {batch} + collate" if batch else "")
+                               + (", keep_float16" if keep else ""))
                     rows_table.append(f"| {dtype} | {label} | {how} | {rate:.0f} | {rate * mb:.0f} | "
                                       f"{rate / raw_rate:.2f}x | {ratio:.2f}x |")
+                    if v[0] == "probe":
+                        continue
+                    cells += 1
                     if min(rate / raw_rate, ratio) < TARGET:
                         missed.append(f"{dtype} / {label} / {how}: {rate / raw_rate:.3f}x best/best, "
                                       f"{ratio:.3f}x paired")
@@ -172,10 +222,12 @@ def main() -> None:
         "torch intra-op threads 1; "
         "workers persistent and warmed by one epoch (steady state, no start-up; samples reach the consumer "
         "through reused shared-memory segments, `datagen/worker_shm.py`); without workers the next two row groups are "
-        "decoded by read-ahead threads. The reader memory-maps the shards; read_table runs with its defaults.",
+        "decoded by read-ahead threads. The reader memory-maps the shards; read_table runs with its defaults. "
+        "Diagnostic rows (no target) split the 2-worker cost: decoding alone, then one plain copy of the "
+        "decoded arrays, the least a multi-process reader does before any transport.",
         "", *lines, "", *rows_table, "",
         f"Target (issue 6): at least {TARGET}x of raw pyarrow on both ratios. "
-        + ("Met in every cell." if not missed else f"**Missed** in {len(missed)} of {len(rows_table) - 2 - 4} "
+        + ("Met in every cell." if not missed else f"**Missed** in {len(missed)} of {cells} "
            "reader cells this run: " + "; ".join(missed) + "."),
         "",
         "Row-group size (float32, one shard; random access decodes a whole row group per row):", "", *rg_table,
