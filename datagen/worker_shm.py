@@ -128,8 +128,8 @@ class _Pool:
     def __init__(self):
         self.pid = os.getpid()
         self.token = os.urandom(8).hex()  # tells this pool's segments from a reused pid's
-        self.segments: list[_Segment] = []
-        self.by_capacity: dict[int, list[_Segment]] = {}
+        self.by_capacity: dict[int, list[_Segment]] = {}  # capacity -> its segments
+        self.count = 0  # segments made (their ids are 0 .. count - 1)
 
     def acquire(self, nbytes: int) -> _Segment | None:
         """The smallest free segment holding ``nbytes`` of data (a new one if none), marked held."""
@@ -140,10 +140,10 @@ class _Pool:
             if seg is not None:
                 break
         if seg is None:
-            if len(self.segments) >= MAX_SEGMENTS:
+            if self.count >= MAX_SEGMENTS:
                 return None
-            seg = _Segment(len(self.segments), need)
-            self.segments.append(seg)
+            seg = _Segment(self.count, need)
+            self.count += 1
             self.by_capacity.setdefault(need, []).append(seg)
         seg.mm[0] = 1
         return seg

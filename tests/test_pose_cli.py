@@ -10,9 +10,9 @@ import pytest
 import trimesh
 
 from datagen.assets.pose_io import parse_pose, read_pose_json, write_mesh
-from datagen.geometry.sampling import vertex_normals
 from datagen.cli import main
 from datagen.errors import AssetError
+from datagen.geometry.sampling import vertex_normals
 
 from conftest import CHARACTERS, MOTIONS, ORACLE
 from test_skinning import chain_character, cylinder

@@ -31,8 +31,8 @@ import numpy as np
 from datagen.assets.motion import Motion
 from datagen.constants import MAX_ASSET_BYTES, MAX_BVH_FRAMES
 from datagen.errors import MotionError
-from datagen.geometry.transforms import quat_to_matrix
 from datagen.geometry.skinning import joint_depths
+from datagen.geometry.transforms import quat_to_matrix
 
 # A clip may hold at most this many (frame, joint) samples: the arrays are allocated from
 # the header, and frames x joints is not bounded by the file size alone (zero-channel joints).

@@ -45,12 +45,12 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from datagen.assets.bvh import chain_fk
-from datagen.geometry.skinning import bind_local_matrices, joint_depths
 from datagen.assets.character import Character
 from datagen.assets.motion import Motion, Pose
 from datagen.assets.skeleton_maps import detect_convention, to_canonical
 from datagen.constants import EPS_LENGTH
 from datagen.errors import ConfigError, RetargetError
+from datagen.geometry.skinning import bind_local_matrices, joint_depths
 from datagen.geometry.transforms import kabsch, matrix_to_quat, matrix_to_trs, quat_to_matrix, rotation_between
 
 # Rest-pose degeneracy: the zero pose counts as degenerate when the second singular value of

@@ -15,6 +15,8 @@ worker processes.
 
 from __future__ import annotations
 
+import itertools
+
 from .base import ShardResult, ShardTask, run_for_shard, split_completed
 
 
@@ -50,19 +52,20 @@ def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1
             # next submitted when one finishes (Dask would otherwise assign every shard up front,
             # and it cannot know their durations)
             slots = max(1, sum(w["nthreads"] for w in client.scheduler_info()["workers"].values()))
-            queue = list(todo)
+            queue = iter(todo)
 
             def submit(t):
                 return client.submit(run_for_shard, t, pure=False, key=f"shard-{t.name}")
 
-            running = as_completed([submit(queue.pop(0)) for _ in range(min(slots, len(queue)))])
+            running = as_completed([submit(t) for t in itertools.islice(queue, slots)])
             for fut in running:
                 r = fut.result()
                 results.append(r)
                 if on_result:
                     on_result(r)
-                if queue:
-                    running.add(submit(queue.pop(0)))
+                nxt = next(queue, None)
+                if nxt is not None:
+                    running.add(submit(nxt))
         finally:
             client.close()
             if cluster is not None:
