@@ -10,8 +10,9 @@ JOBS ?= 2
 setup: $(STAMP)
 
 # re-run setup only when what it builds from changes
-$(STAMP): pyproject.toml scripts/setup.sh scripts/setup-cgal.sh cgal_wrap/CMakeLists.txt \
-          cgal_wrap/alpha_wrap.cpp cgal_wrap/alpha_wrap.hpp cgal_wrap/module.cpp
+$(STAMP): pyproject.toml scripts/setup.sh scripts/setup-cgal.sh CMakeLists.txt \
+          $(wildcard cgal_wrap/CMakeLists.txt cgal_wrap/*.cpp cgal_wrap/*.hpp) \
+          $(wildcard stream_copy/CMakeLists.txt stream_copy/*.cpp stream_copy/*.hpp)
 	bash scripts/setup.sh
 	touch $@
 

@@ -84,11 +84,13 @@ def make_probe(root: Path, columns, copy: bool):
     """A diagnostic epoch function like ``make_pass`` (2 persistent workers) without PairDataset:
     each worker decodes its share of the row groups (memory-mapped, one Arrow thread) and sends one
     int per row; with ``copy`` it also copies every fixed-size column's values once, into a ring of
-    buffers holding as many rows as the reader's shuffle buffer (memory the rows would live in): the
-    least any multi-process reader has to do to get rows out of Arrow's memory."""
+    buffers holding as many rows as the reader's shuffle buffer (memory the rows would live in), with
+    the reader's streaming stores: the least any multi-process reader has to do to get rows out of
+    Arrow's memory."""
     from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
     from datagen.reader import DEFAULT_BUFFER
+    from datagen.worker_shm import copy_into
 
     groups = [(str(p), g) for p in sorted((root / "train").glob("*.parquet"))
               for g in range(pq.ParquetFile(p).metadata.num_row_groups)]
@@ -108,7 +110,7 @@ def make_probe(root: Path, columns, copy: bool):
                             dst = ring.get((slot, name))
                             if dst is None or dst.shape != values.shape or dst.dtype != values.dtype:
                                 dst = ring[slot, name] = np.empty_like(values)
-                            np.copyto(dst, values)
+                            copy_into(dst, values, stream=True)
                 yield from range(table.num_rows)
 
     loader = DataLoader(Probe(), batch_size=None, num_workers=2, persistent_workers=True)
@@ -221,10 +223,10 @@ def main() -> None:
         "pyarrow's round times vary more than the reader's); page-cached files; "
         "torch intra-op threads 1; "
         "workers persistent and warmed by one epoch (steady state, no start-up; samples reach the consumer "
-        "through reused shared-memory segments, `datagen/worker_shm.py`); without workers the next two row groups are "
+        "through reused shared-memory segments written with non-temporal stores, `datagen/worker_shm.py`); without workers the next two row groups are "
         "decoded by read-ahead threads. The reader memory-maps the shards; read_table runs with its defaults. "
-        "Diagnostic rows (no target) split the 2-worker cost: decoding alone, then one plain copy of the "
-        "decoded arrays, the least a multi-process reader does before any transport.",
+        "Diagnostic rows (no target) split the 2-worker cost: decoding alone, then one copy of the decoded "
+        "arrays (streaming stores, as the reader's), the least a multi-process reader does before any transport.",
         "", *lines, "", *rows_table, "",
         f"Target (issue 6): at least {TARGET}x of raw pyarrow on both ratios. "
         + ("Met in every cell." if not missed else f"**Missed** in {len(missed)} of {cells} "

@@ -1,12 +1,4 @@
-cmake_minimum_required(VERSION 3.18...3.31)
-project(cgal_wrap LANGUAGES CXX)
-
-set(CMAKE_CXX_STANDARD 17)
-set(CMAKE_CXX_STANDARD_REQUIRED ON)
-if(NOT CMAKE_BUILD_TYPE)
-  set(CMAKE_BUILD_TYPE Release)
-endif()
-
+# Built from the top-level CMakeLists.txt (which finds Python and nanobind).
 # CGAL >= 6 is header-only. `make setup` (scripts/setup-cgal.sh) unpacks one into
 # third_party/cgal when the system's is older; a CMAKE_PREFIX_PATH given by the user wins.
 set(CGAL_DO_NOT_WARN_ABOUT_CMAKE_BUILD_TYPE TRUE)
@@ -14,11 +6,6 @@ find_package(CGAL 6.0 REQUIRED
   HINTS ${CMAKE_CURRENT_SOURCE_DIR}/../third_party/cgal/usr/lib/x86_64-linux-gnu/cmake/CGAL
         ${CMAKE_CURRENT_SOURCE_DIR}/../third_party/cgal/usr/lib/aarch64-linux-gnu/cmake/CGAL)
 message(STATUS "cgal_wrap: CGAL ${CGAL_VERSION} from ${CGAL_DIR}")
-
-find_package(Python 3.9 COMPONENTS Interpreter Development.Module REQUIRED)
-execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
-                OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
-find_package(nanobind CONFIG REQUIRED)
 
 add_library(alpha_wrap_core STATIC alpha_wrap.cpp)
 target_link_libraries(alpha_wrap_core PUBLIC CGAL::CGAL)

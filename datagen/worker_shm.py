@@ -8,7 +8,8 @@ authenticated socket per storage. On the 2-core bench machine that cost ~2.4 ms 
 2 MB sample, against ~3.5 ms to decode it. Here each worker keeps a pool of memfd segments and
 writes a sample (or a batch) into a free one; the consumer maps a segment once
 (``/proc/<worker>/fd/<fd>``) and keeps the mapping, so steady state touches no new pages and
-sends only a small layout tuple through the queue (~0.65 ms per 2 MB sample, mostly the copy).
+sends only a small layout tuple through the queue (~0.5 ms per 2.4 MB sample, mostly the copy, which
+uses non-temporal stores: ``copy_into(..., stream=True)``).
 
 Ownership, two flag bytes at the start of each segment:
 - byte 0, "held by the worker": set when the worker fills the segment, cleared when the
@@ -39,10 +40,16 @@ import numpy as np
 import torch
 from torch.utils.data import get_worker_info
 
+try:
+    from . import _stream_copy  # the package's native extension (stream_copy/)
+except ImportError:  # a source tree that was never built: cached stores
+    _stream_copy = None
+
 ENV_SWITCH = "DATAGEN_WORKER_SHM"
 HEADER = 64  # flag bytes, then data at a cache-line boundary
 ALIGN = 64  # every array starts at a multiple of this
 MIN_SEGMENT = 1 << 16
+STREAM_MIN_BYTES = 1 << 16  # smaller copies go through the cache (they cost little either way)
 MAX_SEGMENTS = 256  # per worker (one fd each); with all held (e.g. a big shuffle buffer), torch's transport
 
 
@@ -82,9 +89,23 @@ class _ReadSource:
         self.__array_interface__ = dict(a.__array_interface__, data=(a.__array_interface__["data"][0], False))
 
 
-def copy_into(dst: np.ndarray, src: np.ndarray) -> None:
+def copy_into(dst: np.ndarray, src: np.ndarray, stream: bool = False) -> None:
     """``dst[...] = src``, casting floats of different widths through torch (float16 -> float32
-    is ~4x faster there than in numpy)."""
+    is ~4x faster there than in numpy).
+
+    stream : for memory that another process reads later (a segment): copies of STREAM_MIN_BYTES
+      or more (same dtype, or float16 -> float32) use non-temporal stores (``_stream_copy``), which
+      skip reading the cold destination into the cache first: 0.30 -> 0.20 ms per 2.4 MB copy,
+      0.34 -> 0.15 ms per float16 -> float32 cast of as many values, measured here
+    """
+    if stream and _stream_copy is not None and dst.nbytes >= STREAM_MIN_BYTES and dst.shape == src.shape \
+            and dst.flags.c_contiguous and src.flags.c_contiguous:
+        if dst.dtype == src.dtype:
+            _stream_copy.copy(dst.reshape(-1).view(np.uint8), src.reshape(-1).view(np.uint8))
+            return
+        if src.dtype == np.float16 and dst.dtype == np.float32:
+            _stream_copy.half_to_float(dst.reshape(-1), src.reshape(-1).view(np.uint16))
+            return
     if src.dtype.kind != "f" or src.dtype.itemsize == dst.dtype.itemsize:  # numpy is as fast there
         dst[...] = src
         return
@@ -275,9 +296,9 @@ def share(sample: dict, cast: dict | None = None) -> dict:
         dst = np.ndarray(shape, dtype, buffer=holder, offset=offset)  # (*shape,), dropped right after
         if isinstance(src, Stack):
             for i, v in enumerate(src):
-                copy_into(dst[i, ...], _as_array(v))
+                copy_into(dst[i, ...], _as_array(v), stream=True)
         else:
-            copy_into(dst, src)
+            copy_into(dst, src, stream=True)
         del dst
     out = {key: _unpack(lay, holder) for key, lay in layout.items()}
     return SharedSample(out)._attach(pool, seg, layout, dict(out))

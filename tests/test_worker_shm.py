@@ -48,6 +48,30 @@ def _check(got, src, cast_f16):
     assert got["names"] == ["hips", "spine"] and got["pair_id"] == src["pair_id"]
 
 
+def test_large_arrays_take_the_streaming_copy(in_worker, monkeypatch):
+    """Arrays of STREAM_MIN_BYTES or more (samples and stacked batches) go through the
+    non-temporal kernels, cast included, and arrive intact; smaller ones are copied as before."""
+    calls = []
+    for name in ("copy", "half_to_float"):
+        kernel = getattr(worker_shm._stream_copy, name)
+        monkeypatch.setattr(worker_shm._stream_copy, name,
+                            lambda dst, src, _k=kernel, _n=name: calls.append(_n) or _k(dst, src))
+    rng = np.random.default_rng(0)
+    n = worker_shm.STREAM_MIN_BYTES // 12 + 5  # (n, 6) float16 -> float32 crosses the threshold
+    src = {"points": rng.standard_normal((n, 6)).astype(np.float16),
+           "bone": rng.integers(0, 60, worker_shm.STREAM_MIN_BYTES // 4 + 3).astype(np.int32),
+           "small": np.arange(5, dtype=np.float32)}
+    got = pickle.loads(pickle.dumps(worker_shm.share(src, {np.float16: np.float32})))
+    assert sorted(calls) == ["copy", "half_to_float"]
+    np.testing.assert_array_equal(got["points"].numpy(), src["points"].astype(np.float32))
+    np.testing.assert_array_equal(got["bone"].numpy(), src["bone"])
+    assert got["small"].tolist() == list(range(5))
+    parts = [torch.from_numpy(rng.standard_normal((n, 6)).astype(np.float32)) for _ in range(3)]
+    calls.clear()
+    got = pickle.loads(pickle.dumps(worker_shm.share({"x": worker_shm.Stack(parts)})))
+    assert calls == ["copy"] * 3 and torch.equal(got["x"], torch.stack(parts))
+
+
 def test_outside_a_worker_share_returns_its_input():
     s = {"x": np.ones(3, np.float32)}
     assert worker_shm.share(s) is s

@@ -1,0 +1,50 @@
+// nanobind binding for stream_copy.hpp. Nothing but argument checks and passing lives here.
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+
+#include <cstdint>
+#include <string>
+
+#include "stream_copy.hpp"
+
+namespace nb = nanobind;
+
+namespace {
+
+template <typename T>
+using Out = nb::ndarray<T, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+template <typename T>
+using In = nb::ndarray<const T, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+
+template <typename D, typename S>
+void check(const Out<D>& dst, const In<S>& src) {
+  if (dst.shape(0) != src.shape(0))
+    throw nb::value_error(("dst has " + std::to_string(dst.shape(0)) + " elements, src " +
+                           std::to_string(src.shape(0)) + ": expected equal sizes")
+                              .c_str());
+  const auto* d = reinterpret_cast<const char*>(dst.data());
+  const auto* s = reinterpret_cast<const char*>(src.data());
+  if (d < s + src.nbytes() && s < d + dst.nbytes()) throw nb::value_error("dst and src overlap");
+}
+
+}  // namespace
+
+NB_MODULE(_stream_copy, m) {
+  m.def("accelerated", &stream_copy::accelerated);
+  m.def(
+      "copy",
+      [](Out<std::uint8_t> dst, In<std::uint8_t> src, bool simd) {
+        check(dst, src);
+        nb::gil_scoped_release release;
+        stream_copy::copy(dst.data(), src.data(), src.nbytes(), simd);
+      },
+      nb::arg("dst").noconvert(), nb::arg("src").noconvert(), nb::arg("simd") = true);
+  m.def(
+      "half_to_float",
+      [](Out<float> dst, In<std::uint16_t> src, bool simd) {
+        check(dst, src);
+        nb::gil_scoped_release release;
+        stream_copy::half_to_float(dst.data(), src.data(), src.shape(0), simd);
+      },
+      nb::arg("dst").noconvert(), nb::arg("src").noconvert(), nb::arg("simd") = true);
+}
