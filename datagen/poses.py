@@ -31,6 +31,7 @@ import numpy as np
 
 from .assets.character import Character
 from .assets.motion import Pose
+from .assets.retarget import normalize_joint_name
 from .geometry.cylinders import bone_tails
 from .geometry.transforms import axis_angle_to_quat, quat_mul
 
@@ -46,11 +47,6 @@ JITTER_DEG = 5.0
 
 _FINGER_RE = re.compile(r"(left|right)hand(thumb|index|middle|ring|pinky)([1-3])$")
 _TWIST_RE = re.compile(r"(left|right)(forearm|hand)$")
-
-
-def _norm(name: str) -> str:
-    """'mixamorig7:LeftHand_Index-1' -> 'lefthandindex1'."""
-    return re.sub(r"[\s_.\-]", "", name.rsplit(":", 1)[-1]).lower()
 
 
 def identity_pose(n_joints: int, n_poses: int = 1) -> Pose:
@@ -81,7 +77,7 @@ def hand_chains(joint_names: list[str]) -> dict[str, dict[str, list[int]]]:
     """Mixamo-style finger chains: {"left"|"right": {finger: [joint1, joint2, joint3]}} (complete chains only)."""
     found: dict[tuple[str, str], dict[int, int]] = {}
     for j, name in enumerate(joint_names):
-        m = _FINGER_RE.search(_norm(name))
+        m = _FINGER_RE.search(normalize_joint_name(name))
         if m:
             found.setdefault((m.group(1), m.group(2)), {})[int(m.group(3))] = j
     out: dict[str, dict[str, list[int]]] = {}
@@ -169,7 +165,7 @@ def twist_pose(character: Character, rng: np.random.Generator, max_deg: float) -
     out = {}
     for j, name in enumerate(character.joint_names):
         axis = tails[j] - pos[j]
-        if not _TWIST_RE.search(_norm(name)) or np.linalg.norm(axis) == 0:
+        if not _TWIST_RE.search(normalize_joint_name(name)) or np.linalg.norm(axis) == 0:
             continue
         out[j] = axis_angle_to_quat(rot[j].T @ axis, np.radians(rng.uniform(-max_deg, max_deg)))
     return out

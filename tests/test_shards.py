@@ -310,6 +310,16 @@ def test_validate_names_the_failed_check(tmp_path, column, row, fn, check, capsy
     assert f"train/shard-00000.parquet row {row} column {column}: {check}:" in out
 
 
+def test_validate_reports_bone_extent_after_a_failed_rigid_check(tmp_path):
+    """A row whose bone_rigid is not rigid still gets its bone extents checked."""
+    build_dir(tmp_path, failures=False)
+    shard = tmp_path / "train" / shard_name(0)
+    _rewrite_column(shard, "bone_rigid", 1, lambda v: v * np.where(np.arange(v.size) == 0, 1.2, 1.0))
+    _rewrite_column(shard, "source_bones", 1, lambda v: v * 3.0)
+    found = {(p.row, p.column, p.check) for p in validate_dir(tmp_path)}
+    assert {(1, "bone_rigid", "rigid"), (1, "source_bones", "extent")} <= found, found
+
+
 def test_validate_folder_level_problems(tmp_path):
     build_dir(tmp_path)
     (tmp_path / "failures.parquet").unlink()

@@ -124,6 +124,11 @@ def _check_joints(cols: dict, point_dtype: str) -> list[tuple[int, str, str, str
     rows = len(next(iter(cols.values())))
     tol = TRANSFER_TOL[point_dtype]
     for r in range(rows):
+        for name in ("source_bones", "target_bones"):  # first: the checks below stop at a row's first failure
+            if name in cols:
+                m = np.nan_to_num(np.abs(cols[name][r]), nan=0.0).max(initial=0.0)
+                if m > EXTENT_BOX:
+                    out.append((r, name, "extent", f"max |coordinate| {m:.4g} outside [-1, 1]"))
         if "bone_names" in cols:
             k = len(cols["bone_names"][r])
         elif "bone_parents" in cols:
@@ -183,11 +188,6 @@ def _check_joints(cols: dict, point_dtype: str) -> list[tuple[int, str, str, str
                 j = int(np.nanargmax(err))
                 out.append((r, "target_bones", "target_bones", f"joint {j} is {err[j]:.3g} from bone_rigid applied to "
                             f"source_bones (tolerance {tol:g})"))
-        for name in ("source_bones", "target_bones"):
-            if name in cols:
-                m = np.nan_to_num(np.abs(cols[name][r]), nan=0.0).max(initial=0.0)
-                if m > EXTENT_BOX:
-                    out.append((r, name, "extent", f"max |coordinate| {m:.4g} outside [-1, 1]"))
     return out
 
 
