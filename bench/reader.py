@@ -159,6 +159,45 @@ def group_read_ms(root: Path) -> float:
     return (time.perf_counter() - t0) / groups * 1e3
 
 
+def copy_kernels() -> list[str]:
+    """ms per row of the worker's copy into its segment: numpy / torch against ``_stream_copy``'s
+    non-temporal kernels, into 70 rotating 4 MiB memfd segments (as many as a worker's pool holds
+    with the default shuffle buffer, so destinations are cold), best of REPEATS x 200 copies."""
+    import mmap
+    import os
+
+    import torch
+
+    from datagen import _stream_copy
+
+    segs = []
+    for _ in range(70):
+        fd = os.memfd_create("bench-segment", os.MFD_CLOEXEC)
+        os.ftruncate(fd, 4 << 20)
+        segs.append(np.frombuffer(mmap.mmap(fd, 4 << 20), np.uint8))
+        os.close(fd)
+    n = constants.N_POINTS * 18 + constants.N_ANCHORS * 3  # one row's point values (float16 storage)
+    rng = np.random.default_rng(0)
+    f32 = [rng.random(n, np.float32) for _ in range(8)]
+    f16 = [a.astype(np.float16) for a in f32]
+
+    def ms(fn) -> float:
+        def run():
+            for i in range(200):
+                fn(segs[i % len(segs)][:n * 4], i % 8)
+        return best_of(run, REPEATS)[0] / 200 * 1e3
+
+    table = ["| copy into a cold segment (one row's points) | cached stores ms | non-temporal ms |", "|---|---|---|"]
+    plain = ms(lambda d, i: np.copyto(d.view(np.float32), f32[i]))
+    stream = ms(lambda d, i: _stream_copy.copy(d, f32[i].view(np.uint8)))
+    table.append(f"| float32, {n * 4 / 1e6:.1f} MB (numpy / `_stream_copy.copy`) | {plain:.3f} | {stream:.3f} |")
+    plain = ms(lambda d, i: torch.from_numpy(d.view(np.float32)).copy_(torch.from_numpy(f16[i])))
+    stream = ms(lambda d, i: _stream_copy.half_to_float(d.view(np.float32), f16[i].view(np.uint16)))
+    table.append(f"| float16 -> float32, {n / 1e6:.2f} M values (torch / `_stream_copy.half_to_float`) | "
+                 f"{plain:.3f} | {stream:.3f} |")
+    return table
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rows", type=int, default=64)
@@ -233,6 +272,8 @@ def main() -> None:
            "reader cells this run: " + "; ".join(missed) + "."),
         "",
         "Row-group size (float32, one shard; random access decodes a whole row group per row):", "", *rg_table,
+        "", "The worker's copy into its segment (the copy that the diagnostic rows above isolate), single thread:",
+        "", *copy_kernels(),
     ])
     write_section("reader", body, "python bench/reader.py")
 

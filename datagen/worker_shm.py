@@ -44,6 +44,8 @@ try:
     from . import _stream_copy  # the package's native extension (stream_copy/)
 except ImportError:  # a source tree that was never built: cached stores
     _stream_copy = None
+if _stream_copy is not None and not _stream_copy.accelerated():  # no AVX2 + F16C: numpy / torch are as fast
+    _stream_copy = None
 
 ENV_SWITCH = "DATAGEN_WORKER_SHM"
 HEADER = 64  # flag bytes, then data at a cache-line boundary
@@ -95,8 +97,8 @@ def copy_into(dst: np.ndarray, src: np.ndarray, stream: bool = False) -> None:
 
     stream : for memory that another process reads later (a segment): copies of STREAM_MIN_BYTES
       or more (same dtype, or float16 -> float32) use non-temporal stores (``_stream_copy``), which
-      skip reading the cold destination into the cache first: 0.30 -> 0.20 ms per 2.4 MB copy,
-      0.34 -> 0.15 ms per float16 -> float32 cast of as many values, measured here
+      skip reading the cold destination into the cache first: 0.29 -> 0.20 ms per 2.4 MB copy,
+      0.32 -> 0.15 ms per float16 -> float32 cast of as many values (``bench/reader.py``)
     """
     if stream and _stream_copy is not None and dst.nbytes >= STREAM_MIN_BYTES and dst.shape == src.shape \
             and dst.flags.c_contiguous and src.flags.c_contiguous:

@@ -48,6 +48,7 @@ def _check(got, src, cast_f16):
     assert got["names"] == ["hips", "spine"] and got["pair_id"] == src["pair_id"]
 
 
+@pytest.mark.skipif(worker_shm._stream_copy is None, reason="no AVX2 + F16C here: copies go through numpy / torch")
 def test_large_arrays_take_the_streaming_copy(in_worker, monkeypatch):
     """Arrays of STREAM_MIN_BYTES or more (samples and stacked batches) go through the
     non-temporal kernels, cast included, and arrive intact; smaller ones are copied as before."""
