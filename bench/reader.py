@@ -262,8 +262,9 @@ def main() -> None:
         "pyarrow's round times vary more than the reader's); page-cached files; "
         "torch intra-op threads 1; "
         "workers persistent and warmed by one epoch (steady state, no start-up; samples reach the consumer "
-        "through reused shared-memory segments written with non-temporal stores, `datagen/worker_shm.py`); without workers the next two row groups are "
-        "decoded by read-ahead threads. The reader memory-maps the shards; read_table runs with its defaults. "
+        "through reused shared-memory segments written with non-temporal stores, `datagen/worker_shm.py`); "
+        "without workers the next two row groups are decoded by read-ahead threads. The reader memory-maps "
+        "the shards; read_table runs with its defaults. "
         "Diagnostic rows (no target) split the 2-worker cost: decoding alone, then one copy of the decoded "
         "arrays (streaming stores, as the reader's), the least a multi-process reader does before any transport.",
         "", *lines, "", *rows_table, "",

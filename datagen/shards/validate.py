@@ -133,8 +133,8 @@ def _check_joints(cols: dict, point_dtype: str) -> list[tuple[int, str, str, str
             k = len(cols["bone_names"][r])
         elif "bone_parents" in cols:
             k = len(cols["bone_parents"][r])
-        else:
-            return out
+        else:  # nothing gives k: the extents above are all there is to check
+            continue
         bad_count = [n for n in ("bone_parents", "source_bones", "target_bones", "bone_radius", "bone_rigid")
                      if n in cols and len(cols[n][r]) != k]
         if bad_count:
