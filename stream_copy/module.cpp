@@ -30,7 +30,8 @@ void check(const Out<D>& dst, const In<S>& src) {
 }  // namespace
 
 NB_MODULE(_stream_copy, m) {
-  m.def("accelerated", &stream_copy::accelerated);
+  m.def("accelerated", &stream_copy::accelerated,
+        "Whether copy / half_to_float use non-temporal AVX2 (+ F16C) stores on this CPU.");
   m.def(
       "copy",
       [](Out<std::uint8_t> dst, In<std::uint8_t> src, bool simd) {
@@ -38,7 +39,8 @@ NB_MODULE(_stream_copy, m) {
         nb::gil_scoped_release release;
         stream_copy::copy(dst.data(), src.data(), src.nbytes(), simd);
       },
-      nb::arg("dst").noconvert(), nb::arg("src").noconvert(), nb::arg("simd") = true);
+      nb::arg("dst").noconvert(), nb::arg("src").noconvert(), nb::arg("simd") = true,
+      "dst[:] = src for 1-D C-contiguous uint8 arrays of equal size that do not overlap; simd=False: memcpy.");
   m.def(
       "half_to_float",
       [](Out<float> dst, In<std::uint16_t> src, bool simd) {
@@ -46,5 +48,7 @@ NB_MODULE(_stream_copy, m) {
         nb::gil_scoped_release release;
         stream_copy::half_to_float(dst.data(), src.data(), src.shape(0), simd);
       },
-      nb::arg("dst").noconvert(), nb::arg("src").noconvert(), nb::arg("simd") = true);
+      nb::arg("dst").noconvert(), nb::arg("src").noconvert(), nb::arg("simd") = true,
+      "dst[:] = float32(src) for src the uint16 bits of float16 values (src.view(np.uint16)), 1-D, "
+      "C-contiguous, equal sizes; exact, NaN stays NaN. simd=False: the portable conversion.");
 }
