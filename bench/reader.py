@@ -187,7 +187,8 @@ def copy_kernels() -> list[str]:
                 fn(segs[i % len(segs)][:n * 4], i % 8)
         return best_of(run, REPEATS)[0] / 200 * 1e3
 
-    table = ["| copy into a cold segment (one row's points) | cached stores ms | non-temporal ms |", "|---|---|---|"]
+    streamed = "non-temporal ms" if _stream_copy.accelerated() else "`_stream_copy` ms (no AVX2 + F16C: portable)"
+    table = [f"| copy into a cold segment (one row's points) | cached stores ms | {streamed} |", "|---|---|---|"]
     plain = ms(lambda d, i: np.copyto(d.view(np.float32), f32[i]))
     stream = ms(lambda d, i: _stream_copy.copy(d, f32[i].view(np.uint8)))
     table.append(f"| float32, {n * 4 / 1e6:.1f} MB (numpy / `_stream_copy.copy`) | {plain:.3f} | {stream:.3f} |")

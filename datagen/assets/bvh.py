@@ -435,9 +435,9 @@ def quat_to_euler_precise(q: np.ndarray, order: str) -> np.ndarray:
 
     q : (..., 4) float64 unit quaternions, w first.
     The middle angle comes from ``atan2(sin, cos)`` rather than ``arcsin`` (which loses half
-    the digits near +-90 degrees) and the last angle is
-    solved given the first, so the angles recompose to the rotation to float precision even
-    at and near gimbal lock; the writer needs that to round-trip to the printed digits.
+    the digits near +-90 degrees) and the last angle is solved given the first, so the angles
+    recompose to the rotation to float precision even at and near gimbal lock; the writer needs
+    that to round-trip to the printed digits.
     """
     m = quat_to_matrix(q)  # (..., 3, 3)
     i, j, k = ("XYZ".index(c) for c in order.upper())

@@ -80,7 +80,7 @@ def completed_result(task: ShardTask) -> ShardResult | None:
     """The result of an already complete shard (marker verifies by hash), else None."""
     from ..shards.writer import valid_marker
 
-    mark = valid_marker(task.path) if task.path.exists() else None
+    mark = valid_marker(task.path)  # None for a missing shard too
     if mark is None:
         return None
     ff = failures_file(task)
