@@ -5,12 +5,12 @@ MANIFEST ?= manifests/train.toml
 OUT ?= out/shards
 JOBS ?= 2
 
-.PHONY: setup demo test bench shards dqs audit clean
+.PHONY: setup demo test test-latest lock bench shards dqs audit clean
 
 setup: $(STAMP)
 
 # re-run setup only when what it builds from changes
-$(STAMP): pyproject.toml scripts/setup.sh scripts/setup-cgal.sh CMakeLists.txt \
+$(STAMP): pyproject.toml requirements.lock scripts/setup.sh scripts/setup-cgal.sh CMakeLists.txt \
           $(wildcard cgal_wrap/CMakeLists.txt cgal_wrap/*.cpp cgal_wrap/*.hpp) \
           $(wildcard stream_copy/CMakeLists.txt stream_copy/*.cpp stream_copy/*.hpp)
 	bash scripts/setup.sh
@@ -22,11 +22,20 @@ demo: setup
 test: setup
 	$(PY) -m pytest -q
 
+# the tests on the newest versions pyproject.toml allows, in .venv-latest (the lock untouched)
+test-latest:
+	bash scripts/setup.sh --latest
+	.venv-latest/bin/python -m pytest -q
+
+# regenerate requirements.lock from pyproject.toml (uv pip compile, see scripts/lock.sh)
+lock: setup
+	bash scripts/lock.sh
+
 bench: setup
 	$(PY) bench/run_all.py
 
 clean:
-	rm -rf build out .pytest_cache
+	rm -rf build out .pytest_cache .venv-latest
 
 shards: setup
 	$(PY) -m datagen.cli build $(MANIFEST) --out $(OUT) --jobs $(JOBS)

@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
+from ..geometry.manifold import to_manifold
 from ..geometry.sampling import vertex_normals
 from .character import Character
 from .motion import Motion
@@ -554,17 +555,15 @@ def build_mesh(body: Body) -> tuple[np.ndarray, np.ndarray]:
 
     Raises ``RuntimeError`` if manifold3d rejects a piece or the union (never expected).
     """
-    import manifold3d
-
     H = body.params.height
     pieces = [(body.body_tree, GRID_BODY * H)] + [(t, GRID_HAND * H) for t in body.hand_trees]
     out = None
     for tree, h in pieces:
         v, f = _polygonize(tree, body.prims, h, _tree_kmax(tree) + 3.0 * h)
         f = _orient_outward(v, f)
-        m = manifold3d.Manifold(manifold3d.Mesh(v.astype(np.float32), f.astype(np.uint32)))
-        if m.status() != manifold3d.Error.NoError:
-            raise RuntimeError(f"procedural mesh piece is not manifold: {m.status()}")
+        m = to_manifold(v, f)
+        if m is None:
+            raise RuntimeError(f"procedural mesh piece ({len(f)} faces) is not a closed 2-manifold")
         out = m if out is None else out + m
     out = out.simplify(SIMPLIFY_TOL * H)  # merges MC slivers; every surface moves < tolerance
     mesh = out.to_mesh()

@@ -65,6 +65,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry.correspond import MeshQuery, dominant_joint
+from ..geometry.manifold import to_manifold
 
 # --- audit constants (module-local, documented above) --------------------------------------
 AUDIT_TAU_OFFSETS = 5          # tau = this x the wrap offset (0.5 % of the bbox diagonal)
@@ -193,15 +194,11 @@ def wrap_validity(vertices: np.ndarray, faces: np.ndarray) -> dict:
     2-manifold: status NoError), ``genus`` and ``components`` (manifold3d; -1 when not a
     manifold), ``faces``, ``volume`` (asset units^3, signed, outward positive).
     """
-    import manifold3d
-
     f = np.asarray(faces, dtype=np.int64)
     counts, dup = _edge_counts(f) if len(f) else (np.zeros(0), 0)
     watertight = bool(len(f) and np.all(counts == 2) and dup == 0)
-    mesh = manifold3d.Mesh(vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
-                           tri_verts=np.ascontiguousarray(f, dtype=np.uint32))
-    man = manifold3d.Manifold(mesh)
-    ok = man.status() == manifold3d.Error.NoError and not man.is_empty()
+    man = to_manifold(vertices, f)
+    ok = man is not None
     return {"watertight": watertight, "manifold": bool(ok),
             "genus": int(man.genus()) if ok else -1,
             "components": int(len(man.decompose())) if ok else -1,

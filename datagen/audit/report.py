@@ -283,18 +283,17 @@ def _histograms(rows: list[dict]) -> str:
 
 # ============================================================================ 3D views
 def _decimate(vertices: np.ndarray, faces: np.ndarray, value: np.ndarray, max_faces: int):
-    """Quadric decimation to <= max_faces (pymeshlab); per-face ``value`` (f,) follows by the
-    nearest original face centroid. Returns (vertices, faces, value)."""
+    """Quadric decimation to <= max_faces (fast-simplification; bench/audit.py compares it with
+    pymeshlab on the audit's meshes); per-face ``value`` (f,) follows by the nearest original
+    face centroid. Returns (vertices, faces, value)."""
     if len(faces) <= max_faces:
         return vertices, faces, value
-    import pymeshlab
+    import fast_simplification
     from scipy.spatial import cKDTree
 
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
-    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(max_faces), preservetopology=True, preservenormal=True)
-    mesh = ms.current_mesh()
-    v2, f2 = mesh.vertex_matrix(), mesh.face_matrix()
+    v2, f2 = fast_simplification.simplify(np.asarray(vertices, np.float32), np.asarray(faces, np.int32),
+                                          target_count=int(max_faces))
+    v2 = np.asarray(v2, np.float64)
     _, near = cKDTree(vertices[faces].mean(axis=1)).query(v2[f2].mean(axis=1))
     return v2, f2, np.asarray(value)[near]
 
