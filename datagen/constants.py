@@ -20,3 +20,6 @@ MAX_ASSET_BYTES = 2 << 30     # refuse asset files larger than 2 GiB
 # --- geometric tolerances -------------------------------------------------------------------
 EPS_LENGTH = 1e-12        # below this a length counts as zero (normalization guards)
 EPS_WEIGHT = 1e-12        # below this a weight sum counts as zero
+
+# --- outer surface (geometry/outer.py) ------------------------------------------------------
+OUTER_PROBE_EPS = 1e-3    # probe offset along the normal, fraction of the bbox diagonal

@@ -1,0 +1,105 @@
+"""The outer surface of a mesh made of overlapping closed parts (the one outer test of the project).
+
+Real characters are many closed parts that overlap: joint shells inside the body, eyes, teeth and
+inner mouths inside the head. Surface strictly inside another part is *hidden*: no alpha wrap
+keeps it, a signed distance field cannot represent it (it has no zero crossing) and a mesh
+extracted from a field has none. A surface point ``p`` with unit normal ``n`` is on the **outer
+surface** when the generalized winding number (Jacobson et al. 2013) just outside it,
+``w(p + eps * n)``, is at most 0.5: the probe is not inside any part. The winding number is
+robust on open, overlapping and self-intersecting meshes; libigl's ``fast_winding_number``
+(Barill et al. 2018) evaluates it, ``exact=True`` sums the solid angles of every triangle.
+
+Used by the training targets (hidden faces decided once per character at the bind pose), the
+audit (outer surface per pose) and the evaluation ground truth (outer samples per pose).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import constants
+
+
+def winding_number(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray, exact: bool = False
+                   ) -> np.ndarray:
+    """Generalized winding number of a triangle mesh at query points.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float
+    faces : (f, 3) int
+    queries : (q, 3) float
+    exact : bool, sum every triangle's solid angle (``igl.winding_number``, O(q f)) instead of
+        the hierarchical approximation (``igl.fast_winding_number``).
+
+    Returns
+    -------
+    (q,) float64: 1 inside a closed outward-oriented part, 0 outside, the sum over parts where
+    parts overlap, about 0.5 on an open sheet's surface.
+    """
+    import igl
+
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    q = np.ascontiguousarray(queries, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 3:
+        raise ValueError(f"queries must be (q, 3), got {q.shape}")
+    if len(q) == 0 or len(f) == 0:
+        return np.zeros(len(q))
+    fn = igl.winding_number if exact else igl.fast_winding_number
+    return np.asarray(fn(v, f, q), dtype=np.float64)
+
+
+def probe_eps(vertices: np.ndarray) -> float:
+    """Default probe offset: ``constants.OUTER_PROBE_EPS`` of the bounding-box diagonal.
+    vertices : (v, 3) float."""
+    v = np.asarray(vertices, dtype=np.float64)
+    return constants.OUTER_PROBE_EPS * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+
+
+def outer_mask(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray,
+               eps: float | None = None, exact: bool = False) -> np.ndarray:
+    """Which surface points lie on the outer surface.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float, faces : (f, 3) int: the mesh the points lie on.
+    points : (n, 3) float, points on the mesh; normals : (n, 3) float, their unit normals.
+    eps : probe offset in mesh units (default ``probe_eps(vertices)``).
+    exact : see ``winding_number``.
+
+    Returns
+    -------
+    (n,) bool: True where ``winding_number(points + eps * normals) <= 0.5``.
+    """
+    eps = probe_eps(vertices) if eps is None else float(eps)
+    probes = np.asarray(points, dtype=np.float64) + eps * np.asarray(normals, dtype=np.float64)  # (n, 3)
+    return winding_number(vertices, faces, probes, exact) <= 0.5
+
+
+def hidden_faces(vertices: np.ndarray, faces: np.ndarray, eps: float | None = None, exact: bool = False
+                 ) -> np.ndarray:
+    """Faces whose centroid is on hidden surface (the outer test at each face's centroid, probing
+    along the face normal). Degenerate faces (no normal) count as outer.
+
+    vertices : (v, 3) float, faces : (f, 3) int; eps, exact : see ``outer_mask``.
+    Returns (f,) bool, True for hidden faces.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    tri = v[f]  # (f, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (f, 3), length = 2 area
+    length = np.linalg.norm(n, axis=1)
+    ok = length > constants.EPS_LENGTH
+    n[ok] /= length[ok, None]
+    hidden = np.zeros(len(f), dtype=bool)
+    hidden[ok] = ~outer_mask(v, f, tri[ok].mean(axis=1), n[ok], eps, exact)
+    return hidden
+
+
+def hidden_area_fraction(vertices: np.ndarray, faces: np.ndarray, hidden: np.ndarray) -> float:
+    """Fraction of the surface area on hidden faces. vertices (v, 3), faces (f, 3), hidden (f,) bool."""
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)  # (f,)
+    total = float(area.sum())
+    return float(area[np.asarray(hidden, dtype=bool)].sum()) / total if total > 0 else 0.0
