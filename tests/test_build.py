@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from datagen.cli import main as cli
+from datagen.shards.writer import FAILURES_PATH
 
 SMALL_GEOMETRY = """
 [geometry]
@@ -178,7 +179,7 @@ pairs_per_shard = 6
     out = tmp_path / "out"
     rc = cli(["build", str(m), "--out", str(out), "--jobs", "2", "--pair-timeout", "10", "--quiet"])
     assert rc == 3
-    fails = pq.read_table(out / "failures.parquet").to_pylist()
+    fails = pq.read_table(out / FAILURES_PATH).to_pylist()
     got = {f["pair_id"]: f["stage"] for f in fails}
     assert got == expected
     reasons = {f["pair_id"]: f for f in fails}

@@ -162,6 +162,20 @@ def _exclude(task: ShardTask, journal_line: str, stage: str, exc: str, message: 
 
 
 # ------------------------------------------------------------------------------------- build
+def write_card(out: Path, plan, n_failures: int) -> None:
+    """The dataset card ``out/README.md`` (``shards/card.py``), after the index."""
+    import pyarrow.parquet as pq
+
+    from ..manifest import procedural_dir
+    from ..shards.card import CARD_NAME, dataset_card
+    from ..shards.writer import atomic_write_bytes, read_index
+
+    index = read_index(out)
+    schema = pq.read_schema(out / index["shards"][0]["path"]) if index["shards"] else None
+    text = dataset_card(plan, index, schema, n_failures, procedural_dir(plan.manifest).resolve())
+    atomic_write_bytes(out / CARD_NAME, text.encode())
+
+
 def make_tasks(plan, out_dir: str, pair_timeout: float) -> list[ShardTask]:
     """One ShardTask per planned shard (deterministic shard -> pairs assignment)."""
     m, manifest_hash = plan.manifest, plan.manifest_hash
@@ -201,7 +215,8 @@ def build(plan, out: Path, jobs: int = 1, backend: str = "local", scheduler: str
           pair_timeout: float = 300.0, force: bool = False, quiet: bool = True, progress_cls=None,
           summary=None) -> int:
     """Build every shard of ``plan`` into ``out``; returns the exit status (0, or 3 if pairs failed)."""
-    from ..shards.writer import ShardInfo, atomic_write_bytes, marker_path, temp_files, write_failures, write_index
+    from ..shards.writer import (FAILURES_PATH, ShardInfo, atomic_write_bytes, marker_path, temp_files,
+                                 write_failures, write_index)
 
     for tmp in temp_files(out):  # leftovers of a killed run: never visible as shards
         tmp.unlink(missing_ok=True)
@@ -224,11 +239,12 @@ def build(plan, out: Path, jobs: int = 1, backend: str = "local", scheduler: str
         progress.close()
     results.sort(key=lambda r: r.name)
     failures = [f for r in results for f in r.failures]
-    fpath = write_failures(out / "failures.parquet", failures)
+    fpath = write_failures(out / FAILURES_PATH, failures)
     by_split: dict[str, list] = {}
     for r in results:
         by_split.setdefault(r.name.split("/", 1)[0], []).append(ShardInfo(r.rows, r.bytes, r.sha256, out / r.name))
     write_index(out, by_split, fpath.path)
+    write_card(out, plan, len(failures))
     if summary is not None:
         print(summary(results, plan), file=sys.stderr if quiet else sys.stdout)
     return 3 if failures else 0

@@ -30,6 +30,10 @@ ZSTD_LEVEL = 1
 MARKER_SUFFIX = ".done.json"
 INDEX_NAME = "index.json"
 FAILURES_NAME = "failures.parquet"
+#: where a build writes its failures table, relative to the output folder: two folders deep,
+#: so that neither ``<split>/*.parquet`` nor ``*/*.parquet`` (the globs datasets, polars and
+#: DuckDB users type) takes it for data
+FAILURES_PATH = f"meta/failures/{FAILURES_NAME}"
 
 _TMP_RE = re.compile(r"^\..+\.tmp-\d+$")
 
