@@ -29,13 +29,23 @@ reading thread keeps at most OPEN_SHARDS shards open (least recently used closed
 dataset of thousands of shards does not exhaust file descriptors.
 
 Splitting: the work unit is one Parquet row group (``writer.ROW_GROUP_ROWS`` rows). Per epoch the
-units are permuted (``seed``, ``epoch``) and dealt round-robin to ``world_size * num_workers``
-consumers, consumer ``rank * num_workers + worker_id``: every row is read exactly once per epoch
-over all ranks and workers, deterministically. Ranks can differ by up to one row group of rows;
-a DDP loop that needs equal step counts should cap its steps (or use ``Join``).
+units are permuted (``seed``, ``epoch``) into one sequence of rows; rank ``r`` of ``W`` takes the
+contiguous rows ``[r T / W, (r + 1) T / W)`` of that sequence (T rows in all), as segments of
+row groups (a row group on a boundary is shared by two ranks, each decoding it and keeping its
+part), and deals its segments round-robin to its ``num_workers`` DataLoader workers. Every row is
+read exactly once per epoch over all ranks and workers, deterministically; ranks differ by at
+most one row. With ``drop_last=True`` (the default when ``world_size > 1``, as under
+``torch.distributed``) every rank reads exactly ``T // W`` rows and the last ``T % W`` rows of the
+epoch's order are dropped (other rows each epoch), so a DDP loop sees the same number of steps
+on every rank, as with torch's ``DistributedSampler`` or mosaicml streaming.
 Within a consumer a shuffle buffer of ``buffer_size`` rows mixes rows across row groups
 (memory: ``buffer_size`` x ~2.6 MB at full size, plus READ_AHEAD decoded row groups without
 workers).
+
+Errors: a row group that cannot be decoded (a corrupt or truncated shard) raises
+``ShardReadError`` naming the shard, the row group and ``datagen validate``. With
+``on_error="skip"`` the row group is skipped instead, with one warning per shard and a count at
+the end of the epoch (per consumer); skipped rows break the equal steps of ``drop_last``.
 """
 
 from __future__ import annotations
@@ -44,6 +54,7 @@ import bisect
 import collections
 import os
 import threading
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -61,6 +72,21 @@ from .shards.writer import INDEX_NAME, read_index, shard_files
 DEFAULT_BUFFER = 64  # rows held by each consumer's shuffle buffer
 READ_AHEAD = 2  # row groups decoded ahead of the consumer when there are no DataLoader workers
 OPEN_SHARDS = 16  # shards each reading thread keeps open (file descriptor + mapping), least recently used out
+
+
+ON_ERROR = ("raise", "skip")
+
+
+class ShardReadError(OSError):
+    """A shard (or one of its row groups) that Arrow cannot decode; the message names the file,
+    the row group and the command that checks the folder."""
+
+
+def _read_error(path: str, group: int | None, exc: BaseException) -> ShardReadError:
+    where = path if group is None else f"{path} row group {group}"
+    folder = Path(path).parent.parent if (Path(path).parent.parent / INDEX_NAME).is_file() else Path(path).parent
+    reason = " ".join(str(exc).split())  # Arrow's messages span lines
+    return ShardReadError(f"{where}: {type(exc).__name__}: {reason} (run `datagen validate {folder}` to check the folder)")
 
 
 # --- shard discovery ------------------------------------------------------------------------
@@ -105,7 +131,10 @@ class _Shards:
         self.units: list[tuple[int, int, int]] = []  # (shard index, row group, rows)
         schema = None
         for i, p in enumerate(self.paths):
-            md = pq.ParquetFile(p).metadata
+            try:
+                md = pq.ParquetFile(p).metadata
+            except (OSError, pa.ArrowException) as e:  # footer unreadable: nothing of it can be read
+                raise _read_error(p, None, e) from e
             if schema is None:
                 schema = md.schema.to_arrow_schema()
             self.units += [(i, g, md.row_group(g).num_rows) for g in range(md.num_row_groups)
@@ -134,7 +163,8 @@ class _Shards:
         return sum(u[2] for u in self.units)
 
     def read_table(self, u: int) -> pa.Table:
-        """Row group ``u`` (the selected columns) as decoded by Arrow."""
+        """Row group ``u`` (the selected columns) as decoded by Arrow; ShardReadError when it
+        cannot be decoded."""
         if self._pid != os.getpid():
             self._local, self._pid = threading.local(), os.getpid()
         files = self._local.__dict__.setdefault("files", collections.OrderedDict())  # one thread's, LRU
@@ -145,25 +175,54 @@ class _Shards:
             while len(files) >= OPEN_SHARDS:
                 files.popitem(last=False)  # closed once unreferenced (decoded tables keep their memory)
         files[shard] = pf
-        return pf.read_row_group(group, columns=self.columns, use_threads=_arrow_threads() > 1)
+        try:
+            return pf.read_row_group(group, columns=self.columns, use_threads=_arrow_threads() > 1)
+        except (OSError, pa.ArrowException) as e:
+            raise _read_error(self.paths[shard], group, e) from e
 
-    def iter_units(self, units: list[int]):
-        """The samples of each of ``units`` in turn (one list per row group, in file order, each
-        sample owning its memory). Without DataLoader workers, READ_AHEAD row groups are decoded
-        by background threads (Arrow releases the GIL) while the current one is converted and
+    def read_segment(self, seg: tuple[int, int, int]) -> pa.Table:
+        """Rows ``[start, stop)`` of row group ``u`` for ``seg = (u, start, stop)``."""
+        u, start, stop = seg
+        table = self.read_table(u)
+        return table if (start, stop) == (0, table.num_rows) else table.slice(start, stop - start)
+
+    def iter_segments(self, segments: list[tuple[int, int, int]], on_error: str = "raise"):
+        """The samples of each segment in turn (one list per segment, in file order, each sample
+        owning its memory). Without DataLoader workers, READ_AHEAD row groups are decoded by
+        background threads (Arrow releases the GIL) while the current one is converted and
         consumed: two groups in flight keep both Arrow threads busy where one 8-row group alone
-        leaves them idle at its end."""
-        if get_worker_info() is not None:  # the workers are the parallelism
-            for u in units:
-                yield self.to_samples(self.read_table(u))
-            return
-        with ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="datagen-read-ahead") as pool:
-            ahead = collections.deque(pool.submit(self.read_table, u) for u in units[:READ_AHEAD])
-            for nxt in [*units[READ_AHEAD:], *[None] * min(READ_AHEAD, len(units))]:
-                table = ahead.popleft().result()
-                if nxt is not None:
-                    ahead.append(pool.submit(self.read_table, nxt))
-                yield self.to_samples(table)
+        leaves them idle at its end. ``on_error="skip"``: undecodable segments are skipped (one
+        warning per shard, a count at the end)."""
+        skipped: dict[int, int] = {}  # shard -> rows skipped
+
+        def tables():
+            if get_worker_info() is not None:  # the workers are the parallelism
+                for seg in segments:
+                    yield seg, lambda seg=seg: self.read_segment(seg)
+                return
+            with ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="datagen-read-ahead") as pool:
+                ahead = collections.deque((g, pool.submit(self.read_segment, g)) for g in segments[:READ_AHEAD])
+                for nxt in [*segments[READ_AHEAD:], *[None] * min(READ_AHEAD, len(segments))]:
+                    seg, fut = ahead.popleft()
+                    if nxt is not None:
+                        ahead.append((nxt, pool.submit(self.read_segment, nxt)))
+                    yield seg, fut.result
+
+        for seg, result in tables():
+            try:
+                table = result()
+            except ShardReadError as e:
+                if on_error == "raise":
+                    raise
+                shard = self.units[seg[0]][0]
+                if shard not in skipped:
+                    warnings.warn(f"skipping undecodable row groups of {self.paths[shard]}: {e}", stacklevel=2)
+                skipped[shard] = skipped.get(shard, 0) + seg[2] - seg[1]
+                continue
+            yield self.to_samples(table)
+        if skipped:
+            warnings.warn(f"skipped {sum(skipped.values())} rows of {len(skipped)} shard(s) this epoch "
+                          f"(on_error='skip'): {', '.join(self.paths[s] for s in sorted(skipped))}", stacklevel=2)
 
     def to_samples(self, table: pa.Table) -> list[dict]:
         return [self.own(row) for row in self.rows(table)]
@@ -235,7 +294,11 @@ class PairDataset(IterableDataset):
     seed : with the epoch, fixes every permutation (reproducible; differs between epochs)
     rank, world_size : distributed position; None reads torch.distributed (if initialized) or
       RANK / WORLD_SIZE, else 0 / 1. Resolved here, in the constructing process.
+    drop_last : every rank reads exactly ``num_rows // world_size`` rows per epoch (None: True
+      when ``world_size > 1``); False: ranks differ by at most one row, no row dropped
     keep_float16 : return float16-stored arrays as float16 instead of float32
+    on_error : "raise" (default) a ``ShardReadError`` naming the shard and row group, or "skip"
+      undecodable row groups with a warning
 
     Call ``set_epoch(e)`` before each epoch (with ``persistent_workers=False``, the default, so
     that workers see it).
@@ -243,13 +306,17 @@ class PairDataset(IterableDataset):
 
     def __init__(self, root, split=None, columns=None, shuffle: bool = True, seed: int = 0,
                  buffer_size: int = DEFAULT_BUFFER, rank: int | None = None, world_size: int | None = None,
-                 keep_float16: bool = False):
+                 drop_last: bool | None = None, keep_float16: bool = False, on_error: str = "raise"):
         super().__init__()
         if not isinstance(buffer_size, int) or buffer_size < 1:
             raise ValueError(f"buffer_size={buffer_size!r}: expected a positive integer")
+        if on_error not in ON_ERROR:
+            raise ValueError(f"on_error={on_error!r}: expected one of {ON_ERROR}")
         self._shards = _Shards(root, split, columns, keep_float16)
         self.shuffle, self.seed, self.buffer_size = bool(shuffle), int(seed), buffer_size
         self.rank, self.world_size = _rank_world(rank, world_size)
+        self.drop_last = self.world_size > 1 if drop_last is None else bool(drop_last)
+        self.on_error = on_error
         self.epoch = 0
 
     @property
@@ -264,26 +331,43 @@ class PairDataset(IterableDataset):
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
-    def units_for(self, consumer: int, consumers: int) -> list[int]:
-        """Row-group units consumer ``consumer`` of ``consumers`` reads this epoch, in order."""
+    @property
+    def rows_per_rank(self) -> int:
+        """Rows this rank reads per epoch (with ``drop_last``, the same on every rank)."""
+        total, w, r = self.num_rows, self.world_size, self.rank
+        return total // w if self.drop_last else (r + 1) * total // w - r * total // w
+
+    def segments_for(self, worker: int = 0, workers: int = 1) -> list[tuple[int, int, int]]:
+        """What DataLoader worker ``worker`` of ``workers`` of this rank reads this epoch, in
+        order: (row-group unit, first row, end row) segments of its rank's contiguous rows."""
         order = np.arange(len(self._shards.units))
         if self.shuffle:
             order = np.random.default_rng([self.seed, self.epoch]).permutation(order)  # (units,)
-        return [int(u) for u in order[consumer::consumers]]
+        rows = np.array([self._shards.units[u][2] for u in order], dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(rows)])  # (units + 1,) first row of each unit
+        total, w, r = int(starts[-1]), self.world_size, self.rank
+        lo, hi = (r * (total // w), (r + 1) * (total // w)) if self.drop_last else (r * total // w, (r + 1) * total // w)
+        first = int(np.searchsorted(starts, lo, side="right")) - 1
+        segs = []
+        for i in range(max(first, 0), len(order)):
+            if starts[i] >= hi:
+                break
+            segs.append((int(order[i]), int(max(lo - starts[i], 0)), int(min(hi, starts[i + 1]) - starts[i])))
+        return segs[worker::workers]
 
     def __iter__(self):
         info = get_worker_info()
         workers, worker = (1, 0) if info is None else (info.num_workers, info.id)
-        consumers = self.world_size * workers
-        consumer = self.rank * workers + worker
-        units = self.units_for(consumer, consumers)
+        segments = self.segments_for(worker, workers)
         if not self.shuffle:
-            for samples in self._shards.iter_units(units):
+            for samples in self._shards.iter_segments(segments, self.on_error):
                 yield from samples
             return
+        consumers = self.world_size * workers
+        consumer = self.rank * workers + worker
         rng = np.random.default_rng([self.seed, self.epoch, consumer, consumers])
         buf: list[dict] = []
-        for samples in self._shards.iter_units(units):
+        for samples in self._shards.iter_segments(segments, self.on_error):
             for s in samples:
                 if len(buf) < self.buffer_size:
                     buf.append(s)

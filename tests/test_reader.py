@@ -63,7 +63,7 @@ def test_every_row_once_per_epoch_2_workers_2_ranks(shards32, shuffle):
         per_rank = []
         for rank in (0, 1):
             ds = PairDataset(root, split="train", columns=["pair_id"], shuffle=shuffle, seed=5, buffer_size=4,
-                             rank=rank, world_size=2)
+                             rank=rank, world_size=2, drop_last=False)
             ds.set_epoch(epoch)
             got = _ids(ds, workers=2)
             per_rank.append(set(got))
@@ -76,8 +76,66 @@ def test_more_consumers_than_row_groups(shards32):
     root, ids = shards32
     seen = Counter()
     for rank in range(3):
-        seen.update(_ids(PairDataset(root, split="test", columns=["pair_id"], rank=rank, world_size=3), workers=2))
+        seen.update(_ids(PairDataset(root, split="test", columns=["pair_id"], rank=rank, world_size=3,
+                                     drop_last=False), workers=2))
     assert sorted(seen) == sorted(ids["test"]) and set(seen.values()) == {1}
+
+
+@pytest.mark.parametrize("world", [2, 4])
+def test_drop_last_gives_every_rank_the_same_rows(shards32, world):
+    """Unequal row groups (2, 2, 2, 1, 2, 2, 1, 2, 2, 2 rows + the test split's 2, 1): every rank
+    reads total // world rows per epoch over 2 workers, no row twice; the rows dropped change
+    between epochs. drop_last is the default when world_size > 1."""
+    root, ids = shards32
+    total = sum(TRAIN_ROWS) + TEST_ROWS  # 21: not a multiple of 2 or 4
+    dropped = []
+    for epoch in (0, 1, 2):
+        seen, counts = Counter(), []
+        for rank in range(world):
+            ds = PairDataset(root, columns=["pair_id"], seed=3, buffer_size=4, rank=rank, world_size=world)
+            ds.set_epoch(epoch)
+            assert ds.drop_last and ds.rows_per_rank == total // world
+            got = _ids(ds, workers=2)
+            counts.append(len(got))
+            seen.update(got)
+        assert counts == [total // world] * world
+        assert set(seen.values()) == {1} and set(seen) <= set(ids["train"] + ids["test"])
+        dropped.append(set(ids["train"] + ids["test"]) - set(seen))
+        assert len(dropped[-1]) == total % world
+    assert len({frozenset(d) for d in dropped}) > 1
+    # without drop_last: every row once, ranks differ by at most one row
+    counts = [len(_ids(PairDataset(root, columns=["pair_id"], rank=r, world_size=world, drop_last=False)))
+              for r in range(world)]
+    assert sum(counts) == total and max(counts) - min(counts) <= 1
+
+
+def _corrupt(path: Path, column: str = "source_points", n: int = 20) -> None:
+    """Flip ``n`` bytes at the start of ``column``'s chunk in row group 0 (its page header)."""
+    rg = pq.ParquetFile(path).metadata.row_group(0)
+    col = next(rg.column(j) for j in range(rg.num_columns) if rg.column(j).path_in_schema.startswith(column))
+    data = bytearray(path.read_bytes())
+    for i in range(col.data_page_offset, col.data_page_offset + n):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_decode_errors_name_the_shard_and_skip_counts(tmp_path):
+    ids = _build(tmp_path, "float32")
+    bad = tmp_path / "train" / shard_name(1)
+    _corrupt(bad)
+    with pytest.raises(OSError, match=r"train/shard-00001\.parquet row group 0: .*datagen validate"):
+        list(PairDataset(tmp_path, split="train", columns=["source_points"], shuffle=False))
+    with pytest.warns(UserWarning) as record:
+        got = _ids(PairDataset(tmp_path, split="train", columns=["pair_id", "source_points"], on_error="skip"))
+    msgs = [str(w.message) for w in record]
+    assert sum("skipping undecodable row groups of" in m and "shard-00001" in m for m in msgs) == 1
+    assert any(m.startswith("skipped 2 rows of 1 shard(s) this epoch") for m in msgs)
+    assert len(got) == sum(TRAIN_ROWS) - 2 and set(got) < set(ids["train"])
+    # in DataLoader workers the error reaches the trainer with its message
+    with pytest.raises(Exception, match=r"shard-00001\.parquet row group 0"):
+        _ids(PairDataset(tmp_path, split="train", columns=["source_points", "pair_id"]), workers=2)
+    with pytest.raises(ValueError, match="on_error"):
+        PairDataset(tmp_path, on_error="ignore")
 
 
 def test_shuffle_reproducible_and_differs_between_epochs(shards32):
