@@ -20,6 +20,7 @@ _HANDLERS = {
     "validate": ("datagen.shards.validate", "cmd_validate"),
     "audit": ("datagen.audit.report", "cmd_audit"),
     "select-stress": ("datagen.audit.report", "cmd_select_stress"),
+    "show": ("datagen.show", "cmd_show"),
 }
 
 
@@ -72,6 +73,11 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("audit", help="alpha-wrap defect audit of shards or a manifest")
     s.add_argument("source", help="SHARD_DIR or MANIFEST")
     s.add_argument("--out", required=True)
+
+    s = sub.add_parser("show", help="one pair on an offline HTML page (points, anchors, cylinders)")
+    s.add_argument("dir", help="SHARD_DIR")
+    s.add_argument("--pair", required=True, help="the pair id (pair_id column)")
+    s.add_argument("-o", "--out", required=True, help="OUT.html")
 
     s = sub.add_parser("select-stress", help="pick the K pairs with the highest self-contact score")
     s.add_argument("manifest")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import tomllib
 from argparse import Namespace
@@ -12,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from browser import chromium
 from datagen.audit import metrics as M
 
 pytestmark = pytest.mark.timeout(600)
@@ -315,24 +315,6 @@ def test_select_stress_writes_a_resolved_manifest(tiny, monkeypatch):
 
 
 # ------------------------------------------------------------------------------ the HTML report
-def _chromium() -> str:
-    path = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
-    if path:
-        return path
-    if hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("apt-get"):
-        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-        try:
-            subprocess.run(["apt-get", "update"], check=True, capture_output=True, env=env, timeout=300)
-            subprocess.run(["apt-get", "install", "-y", "chromium"], check=True, capture_output=True, env=env,
-                           timeout=600)
-        except (subprocess.SubprocessError, OSError) as e:
-            pytest.skip(reason=f"chromium is missing and could not be installed with apt-get: {e}")
-        path = shutil.which("chromium")
-        if path:
-            return path
-    pytest.skip(reason="chromium is missing and cannot be installed here (needs root and apt-get)")
-
-
 def test_report_renders_in_headless_chromium(tiny, tmp_path):
     import matplotlib.image
 
@@ -341,7 +323,7 @@ def test_report_renders_in_headless_chromium(tiny, tmp_path):
     assert "http://" not in text.split("<script", 1)[0]  # nothing fetched: plotly is embedded
     assert text.count('id="view-0"') == 1 and "cm²" in text and "class='sortable'" in text
     assert "data:image/png;base64," in text
-    exe = _chromium()
+    exe = chromium()
     shot = tmp_path / "shot.png"
     cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader",
            "--enable-unsafe-swiftshader", "--virtual-time-budget=10000", f"--screenshot={shot}",
@@ -362,6 +344,52 @@ def test_report_renders_in_headless_chromium(tiny, tmp_path):
     grey = (np.abs(region - region.mean(axis=2, keepdims=True)).max(axis=2) < 0.03) & \
         (region.mean(axis=2) > 0.2) & (region.mean(axis=2) < 0.85)
     assert grey.sum() > 5000, f"only {int(grey.sum())} mesh-grey pixels in the 3D view region"
+
+
+def test_show_page_renders_and_toggles_each_layer(tmp_path, monkeypatch):
+    """`datagen show`: one offline page; in headless Chromium every layer's legend entry, clicked
+    as a user clicks it, hides that layer (the view changes) and a second click shows it again."""
+    from datagen.cli import main as cli
+    from datagen.show import LAYERS
+
+    from browser import Browser
+    from test_build import DEMO_LIKE
+
+    monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
+    mp = tmp_path / "m.toml"
+    mp.write_text(DEMO_LIKE + "[geometry]\nn_points = 2048\nn_anchors = 256\nn_completion = 64\nwrap = false\n")
+    shards = tmp_path / "shards"
+    assert cli(["build", str(mp), "--out", str(shards), "--quiet"]) == 0
+    import pyarrow.parquet as pq
+
+    pid = pq.read_table(next(shards.glob("train/*.parquet")), columns=["pair_id"]).column(0)[0].as_py()
+    page = tmp_path / "pair.html"
+    assert cli(["show", str(shards), "--pair", pid, "-o", str(page)]) == 0
+    assert cli(["show", str(shards), "--pair", "nope", "-o", str(page)]) == 1  # names the pair and folder
+    text = page.read_text()
+    assert "http://" not in text.split("<script", 1)[0] and all(name in text for name in LAYERS)
+    (tmp_path / "profile").mkdir()
+    with Browser(str(tmp_path / "profile"), 1400, 800) as b:
+        b.open(page.as_uri())
+        items = "document.querySelectorAll('#pair .legend .traces')"
+        assert b.wait_for(f"{items}.length") == len(LAYERS)
+        base = b.screenshot()  # (800, 1400, 3)
+        views = {0: base[120:640, 20:690], 1: base[120:640, 710:1380]}  # source | target scene
+        for v in views.values():
+            assert v.std() > 0.05, "a 3D view is blank"
+        for i, name in enumerate(LAYERS):
+            x, y = b.eval(f"(() => {{ const e = Array.from({items}).find(t => t.textContent.trim() === "
+                          f"{name!r}); const r = e.getBoundingClientRect(); "
+                          "return [r.x + r.width / 2, r.y + r.height / 2]; })()")
+            b.click(x, y)
+            b.wait_for(f"document.getElementById('pair').data[{i}].visible === 'legendonly'")
+            shot = b.screenshot()
+            side = 0 if i < 3 else 1
+            region = (slice(120, 640), slice(20, 690)) if side == 0 else (slice(120, 640), slice(710, 1380))
+            assert np.abs(shot[region] - base[region]).mean() > 1e-3, f"hiding {name!r} changed nothing"
+            b.click(x, y)
+            b.wait_for(f"document.getElementById('pair').data[{i}].visible !== 'legendonly'")
+        assert not b.errors(), b.errors()
 
 
 def test_stress_manifest_builds_exactly_its_pairs(tiny, monkeypatch, tmp_path):
