@@ -11,6 +11,13 @@ N_COMPLETION = 512        # far anchors on the clean target
 CYLINDER_RADIUS_RATIO = 0.25   # bone cylinder radius / bone length
 EXTENT = 0.95             # source and target fit in [-EXTENT, EXTENT]^3 after normalization
 
+# --- cost model of `datagen plan` (per-stage seconds of bench/pair.py: Xbot, 49k faces, one core
+# of a 2-core x86_64 machine, Python 3.11; character loading and retargeting, once per shard, and
+# the eval ground truth are not counted) ----------------------------------------------------
+COST_SOURCE_SECONDS = 0.627   # wrap 0.491 + correspond 0.103 + fps, sample, cylinders, skin
+COST_PAIR_SECONDS = 0.104     # target skin + sample + target stage + shard write
+COST_MACHINE = "bench/pair.py on one core of a 2-core x86_64 machine (Xbot, 49k faces)"
+
 # --- loaders --------------------------------------------------------------------------------
 MAX_INFLUENCES = 8        # dense top-N skin influences kept per vertex
 WEIGHT_SUM_TOLERANCE = 0.01   # rows whose weight sum is off by more than this are counted

@@ -494,5 +494,15 @@ def cmd_plan(args) -> int:
         print(f"  split {split:>12}: {n_pairs} pairs from {n_src} sources in {len(shards)} shards, "
               f"~{n_pairs * per_pair / 2**20:.1f} MiB")
     print(f"  total: {total} pairs, ~{total * per_pair / 2**20:.1f} MiB ({per_pair / 2**20:.2f} MiB per pair)")
+    n_sources = sum(len(s.sources) for s in plan.shards)
+    print(f"  estimate: ~{estimate_core_hours(n_sources, total):.3g} core-hours ({n_sources} sources x "
+          f"{constants.COST_SOURCE_SECONDS:g} s + {total} pairs x {constants.COST_PAIR_SECONDS:g} s, "
+          f"from {constants.COST_MACHINE})")
     return 0
+
+
+def estimate_core_hours(n_sources: int, n_pairs: int) -> float:
+    """Core-hours of a build of ``n_sources`` sources and ``n_pairs`` pairs by the cost model of
+    ``constants`` (per-stage seconds of bench/pair.py)."""
+    return (n_sources * constants.COST_SOURCE_SECONDS + n_pairs * constants.COST_PAIR_SECONDS) / 3600.0
 

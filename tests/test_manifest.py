@@ -111,3 +111,20 @@ def test_explicit_pairs_are_checked(tmp_path, monkeypatch):
         make_plan(load_manifest(write(tmp_path, BASE + f"[pairs]\nexplicit = [{bad}]\n", "bad.toml")))
     with pytest.raises(ConfigError, match=r"pairs.explicit\[0\] must be"):
         make_plan(load_manifest(write(tmp_path, BASE + "[pairs]\nexplicit = [{ pair_id = \"x\" }]\n", "b2.toml")))
+
+
+def test_plan_prints_a_core_hour_estimate(tmp_path, monkeypatch, capsys):
+    from argparse import Namespace
+
+    from datagen import constants
+    from datagen.manifest import cmd_plan, estimate_core_hours
+
+    monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
+    p = write(tmp_path, BASE)
+    plan = make_plan(load_manifest(p))
+    n_src, n_pairs = sum(len(s.sources) for s in plan.shards), len(plan.pairs())
+    assert cmd_plan(Namespace(manifest=str(p))) == 0
+    out = capsys.readouterr().out
+    want = (n_src * constants.COST_SOURCE_SECONDS + n_pairs * constants.COST_PAIR_SECONDS) / 3600
+    assert estimate_core_hours(n_src, n_pairs) == pytest.approx(want)
+    assert f"~{want:.3g} core-hours ({n_src} sources" in out and "bench/pair.py" in out
