@@ -25,7 +25,7 @@ test: setup
 # the tests on the newest versions pyproject.toml allows, in .venv-latest (the lock untouched)
 test-latest:
 	bash scripts/setup.sh --latest
-	.venv-latest/bin/python -m pytest -q
+	DATAGEN_TEST_LATEST=1 .venv-latest/bin/python -m pytest -q
 
 # regenerate requirements.lock from pyproject.toml (uv pip compile, see scripts/lock.sh)
 lock: setup

@@ -37,7 +37,7 @@ if [ "$mode" = locked ]; then
   "${pip[@]}" --no-deps --no-build-isolation -e .
 else
   # newest allowed versions; a separate build folder, so the locked build is not disturbed
-  "${pip[@]}" --upgrade --upgrade-strategy eager --config-settings=build-dir=build/latest -e ".[dev,dask]"
+  "${pip[@]}" --upgrade --upgrade-strategy eager --config-settings=build-dir=build/latest -e ".[dev,dask,build]"
 fi
 # torch (optional extra) for the reader and torch skinning: the locked CPU build in both modes
 # (the newest PyPI torch for Linux is a CUDA build of several GB), from $PIP_FIND_LINKS or

@@ -1,9 +1,10 @@
 """The package runs with its runtime dependencies alone: the wheel, installed with no extras into
 a fresh virtual environment, generates assets, builds, validates and audits a small manifest.
 
-The environment (runtime dependencies at their locked versions) is cached per lock and
-pyproject hash under ``build/``; the wheel is rebuilt each run (the CMake build folder is shared
-with ``make setup``, so only changed sources compile) and reinstalled without dependencies.
+The environment (runtime dependencies at their locked versions; under ``make test-latest``,
+which sets ``DATAGEN_TEST_LATEST=1``, the newest allowed) is cached per lock and pyproject hash
+under ``build/``; the wheel is rebuilt each run (the CMake build folder is shared with the
+editable install, so only changed sources compile) and reinstalled without dependencies.
 """
 
 from __future__ import annotations
@@ -54,8 +55,9 @@ def _run(cmd, cwd, env=None, timeout=900) -> str:
 def runtime_venv(tmp_path_factory) -> Path:
     """A venv with the wheel and the locked runtime dependencies only (no extras)."""
     lock = ROOT / "requirements.lock"
+    latest = os.environ.get("DATAGEN_TEST_LATEST") == "1"
     key = hashlib.sha256(lock.read_bytes() + (ROOT / "pyproject.toml").read_bytes()).hexdigest()[:16]
-    env_dir = ROOT / "build" / f"noextras-venv-{key}"
+    env_dir = ROOT / "build" / f"noextras-venv-{'latest-' if latest else ''}{key}"
     py = env_dir / "bin" / "python"
     wheels = tmp_path_factory.mktemp("wheel")
     # the wheel, with the locked build tools of the test's own environment
@@ -66,7 +68,7 @@ def runtime_venv(tmp_path_factory) -> Path:
     constraints.write_text("".join(line for line in lock.read_text().splitlines(True) if not line.startswith("torch==")))
     if not (env_dir / ".complete").exists():
         venv.create(env_dir, with_pip=True, clear=True)
-        _run([py, "-m", "pip", "install", "-q", str(wheel), "-c", str(constraints)], cwd=wheels)
+        _run([py, "-m", "pip", "install", "-q", str(wheel), *([] if latest else ["-c", str(constraints)])], cwd=wheels)
         (env_dir / ".complete").write_text(key)
     _run([py, "-m", "pip", "install", "-q", "--force-reinstall", "--no-deps", str(wheel)], cwd=wheels)
     return env_dir
