@@ -31,7 +31,7 @@ import numpy as np
 
 from .assets.character import Character
 from .assets.motion import Pose
-from .assets.retarget import normalize_joint_name
+from .joint_names import normalize_joint_name
 from .geometry.cylinders import bone_tails
 from .geometry.transforms import axis_angle_to_quat, quat_mul
 

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from datagen.assets.gltf import load_gltf
-from datagen.assets.loader import load_character, naming_convention
+from datagen.assets.loader import load_character
+from datagen.assets.skeleton_maps import detect_convention
 from datagen.assets.weights import clean_weights
 from datagen.constants import MAX_INFLUENCES
 from datagen.errors import (AssetError, AssetFormatError, SkinError, UnsafeAssetError,
@@ -181,14 +182,15 @@ def test_robot_rigid_parts_and_unnormalized_weights_counted():
         load_character(realdata_file("RobotExpressive.glb"), strict=True)
 
 
-def test_naming_conventions():
-    assert naming_convention(["mixamorig:Hips", "mixamorig:Spine"]) == "mixamo"
-    assert naming_convention(["Hips", "LHipJoint", "LeftUpLeg", "LowerBack", "Spine1", "Neck1"]) == "cmu"
-    assert naming_convention(["Hips", "UpperArm.L", "UpperArm.R", "Hand.L"]) == "blender-lr"
-    assert naming_convention(["#1", "#2"]) == "other"
-    if CHARACTERS.is_dir():
-        assert load_character(realdata_file("Xbot.glb")).report["naming"] == "mixamo"
-        assert load_character(realdata_file("delfem2_rig_transfer_from_bvh.glb")).report["naming"] == "cmu"
+def test_naming_is_the_retargeting_convention():
+    """The reader's ``naming`` is ``skeleton_maps.detect_convention``, the one the retargeter uses."""
+    if not CHARACTERS.is_dir():
+        pytest.skip(f"real characters not present at {CHARACTERS}")
+    want = {"Xbot.glb": "mixamo", "delfem2_rig_transfer_from_bvh.glb": "cmu", "RobotExpressive.glb": "blender",
+            "CesiumMan.glb": "cesium_man", "bitmoji.glb": "other", "Fox.glb": "other"}
+    for name, conv in want.items():
+        c = load_character(realdata_file(name))
+        assert c.report["naming"] == conv == (detect_convention(c.joint_names) or "other"), name
 
 
 # --- minimal glTF builder ------------------------------------------------------------------------------

@@ -9,11 +9,11 @@ from datagen.geometry.normalize import (
     canonical_frame,
     find_joint,
     normalization,
-    normalize_joint_name,
     similarity_inverse,
     LEFT_UP_LEG_NAMES,
 )
 from datagen.geometry.transforms import apply, axis_angle_to_quat, quat_to_matrix
+from datagen.joint_names import normalize_joint_name
 
 # an upright character in its own frame: +Y up, facing +Z, its left on +X
 CANON = {"Hips": [0, 1.0, 0], "LeftUpLeg": [0.1, 0.9, 0.0], "RightUpLeg": [-0.1, 0.9, 0.0],
@@ -70,9 +70,10 @@ def test_explicit_indices_and_names():
 
 def test_name_normalization_prefers_up_leg_over_hip_joint():
     assert normalize_joint_name("mixamorig:LeftUpLeg") == "leftupleg"
-    assert normalize_joint_name("L_legUpper0001_bind_JNT") == "llegupper"
+    assert normalize_joint_name("L_legUpper0001_bind_JNT") == "llegupper0001"  # digits tell segments apart
     cmu = ["Hips", "LHipJoint", "LeftUpLeg", "RHipJoint", "RightUpLeg"]
     assert find_joint(cmu, LEFT_UP_LEG_NAMES) == 2
+    assert find_joint(["C_pelvis_JNT", "L_legUpper_bind_JNT"], LEFT_UP_LEG_NAMES) == 1
 
 
 def test_normalization_bounds_and_inverse():

@@ -9,11 +9,11 @@ import pytest
 from datagen.assets.bvh import chain_fk, parse_bvh, read_bvh
 from datagen.assets.character import Character
 from datagen.assets.motion import Motion
-from datagen.assets.retarget import (clip_rest, is_degenerate_rest, map_joints, normalize_joint_name,
-                                     retarget, size_ratio)
+from datagen.assets.retarget import clip_rest, is_degenerate_rest, map_joints, retarget, size_ratio
 from datagen.assets.skeleton_maps import CONVENTIONS, detect_convention
 from datagen.errors import ConfigError, RetargetError
 from datagen.geometry.transforms import axis_angle_to_quat, matrix_to_trs, quat_to_matrix, trs_to_matrix
+from datagen.joint_names import normalize_joint_name
 from tests.conftest import realdata_file
 from tests.test_bvh import SMALL
 

@@ -35,7 +35,8 @@ import numpy as np
 from ..errors import AssetFormatError, SkinError
 from ..geometry.transforms import matrix_to_trs
 from .character import Character
-from .loader import bind_vs_rest, fill_unbound_binds, joint_at_or_above, naming_convention, read_asset
+from .readers import bind_vs_rest, fill_unbound_binds, joint_at_or_above, read_asset
+from .skeleton_maps import detect_convention
 from .weights import clean_weights
 
 FBX_TIMEOUT_S = 120.0  # the child extraction is killed (and the asset refused) after this long
@@ -302,7 +303,7 @@ def _assemble(raw: dict, path: str, sha: str, strict: bool) -> Character:
     inverse_bind = np.linalg.inv(bind)
     report = {
         "format": "fbx",
-        "naming": naming_convention(names),
+        "naming": detect_convention(names) or "other",
         "skins": skinned_meshes,
         "skin_bind_conflicts": conflicts,
         **counters,

@@ -42,7 +42,8 @@ import numpy as np
 from ..errors import AssetFormatError, SkinError, UnsafeAssetError, UnsupportedAssetError
 from ..geometry.transforms import matrix_to_trs, trs_to_matrix
 from .character import Character
-from .loader import bind_vs_rest, fill_unbound_binds, joint_at_or_above, naming_convention, read_asset
+from .readers import bind_vs_rest, fill_unbound_binds, joint_at_or_above, read_asset
+from .skeleton_maps import detect_convention
 from .weights import clean_weights
 
 # Extensions that leave geometry decoding unchanged (or that we decode: mesh quantization).
@@ -561,7 +562,7 @@ def _load_gltf(path: str, strict: bool, scene: int | None) -> Character:
     inverse_bind = np.linalg.inv(bind)
     report = {
         "format": "glb" if data[:4] == b"glTF" else "gltf",
-        "naming": naming_convention(names),
+        "naming": detect_convention(names) or "other",
         "skins": len(skins),
         "skin_bind_conflicts": conflicts,
         "joints_below_nonjoint_nodes": below_nonjoint,

@@ -1,12 +1,16 @@
 """Retargeting BVH clips onto rigged characters: joint-name mapping and per-bone rest alignment.
 
-Mapping (``map_joints``): names are normalized (namespace prefixes such as ``mixamorig7:``,
-case and ``_ - . space`` removed); each skeleton's naming convention is detected
-(``skeleton_maps``); joints are matched by exact normalized name and through the canonical
-vocabulary. When both skeletons use the same convention (or neither is recognised) exact
-names go first; when they differ the canonical map goes first, because the same word can
-name different joints (CMU ``Spine1`` is the chest, Mixamo ``Spine1`` the mid spine). A user
-map overrides both.
+Mapping (``map_joints``): names are normalized (``datagen.joint_names``: namespace prefixes
+such as ``mixamorig7:``, case and ``_ - . space`` removed); each skeleton's naming convention is
+detected (``skeleton_maps``) and gives each joint its canonical label (``humanoid_labels``).
+When the names leave a core humanoid joint unlabelled (Maya-style ``L_armUpper0001_bind_JNT``,
+unnamed glTF nodes), the skeleton's tree and rest geometry label the rest
+(``humanoid.find_humanoid``): names win where they label a joint, and the shape's labels of a
+limb (or of the trunk) are used only where they agree with every name label of that limb.
+Joints are matched by exact normalized name and through the canonical labels. When both
+skeletons use the same convention (or neither is recognised) exact names go first; when they
+differ the canonical labels go first, because the same word can name different joints (CMU
+``Spine1`` is the chest, Mixamo ``Spine1`` the mid spine). A user map overrides both.
 
 Motion transfer (``retarget``), in world space (clip and character are both Y up):
 
@@ -39,19 +43,21 @@ as in Mixamo's 0.01 armatures, are exact).
 
 from __future__ import annotations
 
-import re
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from datagen.assets.bvh import chain_fk
 from datagen.assets.character import Character
+from datagen.assets.humanoid import CORE, GROUPS, Skeleton, find_humanoid
 from datagen.assets.motion import Motion, Pose
 from datagen.assets.skeleton_maps import detect_convention, to_canonical
 from datagen.constants import EPS_LENGTH
 from datagen.errors import ConfigError, RetargetError
 from datagen.geometry.skinning import bind_local_matrices, joint_depths
 from datagen.geometry.transforms import kabsch, matrix_to_quat, matrix_to_trs, quat_to_matrix, rotation_between
+from datagen.joint_names import normalize_joint_name
 
 # Rest-pose degeneracy: the zero pose counts as degenerate when the second singular value of
 # its centred mapped joint positions is below this fraction of the first (a line, not a body).
@@ -59,29 +65,97 @@ DEGENERATE_REST_RATIO = 0.1
 # Aim sets whose directions span less than this (second/first singular value) count as one aim.
 COLLINEAR_AIM_RATIO = 0.05
 
-_SEPARATORS = re.compile(r"[_\-.\s]+")
-_MIXAMO = re.compile(r"^mixamorig\d*")
+_AXES = {"x": 0, "y": 1, "z": 2}
 
 
-def normalize_joint_name(name: str) -> str:
-    """Joint name -> matching key: namespace (``mixamorig:``, ``mixamorig1:``, ``rig|``,
-    ``Character1:``) removed, lower case, separators ``_ - . space`` dropped; a leading
-    ``mixamorig<N>`` written without a colon is removed as well."""
-    base = re.split(r"[:|]", str(name))[-1]
-    key = _SEPARATORS.sub("", base.lower())
-    stripped = _MIXAMO.sub("", key)
-    return stripped or key
+@dataclass
+class Labels:
+    """Canonical labels of a skeleton's joints (``humanoid_labels``).
+
+    canonical : per joint, its canonical name (``skeleton_maps`` vocabulary) or None.
+    by : per joint, "names" or "shape" (who placed it), or None.
+    convention : the naming convention detected, or None.
+    missing : ``humanoid.CORE`` names that neither names nor shape placed.
+    reason : why the shape could not help (the skeleton is not a humanoid), when it was asked.
+    """
+
+    canonical: list[str | None]
+    by: list[str | None]
+    convention: str | None
+    missing: tuple[str, ...]
+    reason: str | None = None
+
+
+def humanoid_labels(names: Sequence[str], rests: Sequence[Skeleton] = ()) -> Labels:
+    """Label joints by their names, then, when a core humanoid joint is left, by the shape of
+    the first of ``rests`` that ``find_humanoid`` accepts (a character's bind pose; a clip's
+    zero pose, then its frame 0). Names win: a shape label only goes to a joint the names left
+    unlabelled, and a limb's (or the trunk's) shape labels are dropped when one of them
+    disagrees with a name label.
+    """
+    convention = detect_convention(names)
+    canonical = to_canonical([normalize_joint_name(n) for n in names], convention)
+    by: list[str | None] = ["names" if c else None for c in canonical]
+    placed: dict[str, int] = {}
+    for j, c in enumerate(canonical):
+        if c:
+            placed.setdefault(c, j)
+    reason = None
+    if rests and any(c not in placed for c in CORE):
+        for rest in rests:
+            found = find_humanoid(*rest)
+            if found.reason is None:
+                break
+        reason = found.reason
+        for members in GROUPS.values():
+            shape = {c: found.labels[c] for c in members if c in found.labels}
+            if any(placed.get(c, j) != j or canonical[j] not in (None, c) for c, j in shape.items()):
+                continue  # the names read this limb differently: trust them
+            for c, j in shape.items():
+                if c not in placed:
+                    canonical[j], by[j], placed[c] = c, "shape", j
+    return Labels(canonical, by, convention, tuple(c for c in CORE if c not in placed), reason)
+
+
+def character_rests(character: Character) -> list[Skeleton]:
+    """The character's bind pose as the one rest ``humanoid_labels`` reads; joints that deform
+    nothing (no weight on them or below them) do not count as chain ends."""
+    active = np.zeros(character.n_joints, dtype=bool)
+    active[np.unique(character.skin_joints[character.skin_weights > 0])] = True
+    axis = character.up_axis.lstrip("+-").lower()
+    up = np.zeros(3)
+    up[_AXES.get(axis, 1)] = -1.0 if character.up_axis.startswith("-") else 1.0
+    return [Skeleton(np.asarray(character.parents), character.bind_global[:, :3, 3], up, active)]
+
+
+def motion_rests(motion: Motion) -> list[Skeleton]:
+    """A clip's zero pose, then its frame 0 (for clips whose zero pose is no body, as Bandai's
+    OFFSETs all along +X), Y up."""
+    out = [Skeleton(np.asarray(motion.parents), zero_pose(motion)[1])]
+    if motion.n_frames:
+        _, p = chain_fk(motion.parents, motion.rotations[:1], motion.translations[:1])
+        out.append(Skeleton(np.asarray(motion.parents), p[0]))
+    return out
 
 
 def map_joints(source_names: Sequence[str], target_names: Sequence[str],
-               user_map: Mapping[str, str | None] | None = None) -> dict[int, int]:
+               user_map: Mapping[str, str | None] | None = None,
+               source_rests: Sequence[Skeleton] = (), target_rests: Sequence[Skeleton] = ()) -> dict[int, int]:
     """Match target (character) joints to source (clip) joints.
 
     source_names, target_names : joint names as in their files.
     user_map : {target joint name: source joint name, or None to leave it unmapped}; names are
       matched exactly, then after normalization. Unknown names raise ``ConfigError``.
+    source_rests, target_rests : rest skeletons (``motion_rests``, ``character_rests``) whose
+      shape labels the humanoid joints the names leave unlabelled; empty: names only.
     Returns {target index: source index}; each source joint drives at most one target.
     """
+    return _match(source_names, target_names, user_map, humanoid_labels(source_names, source_rests),
+                  humanoid_labels(target_names, target_rests))
+
+
+def _match(source_names: Sequence[str], target_names: Sequence[str], user_map: Mapping[str, str | None] | None,
+           src: Labels, tgt: Labels) -> dict[int, int]:
     src_norm = [normalize_joint_name(n) for n in source_names]
     tgt_norm = [normalize_joint_name(n) for n in target_names]
     result: dict[int, int] = {}
@@ -97,10 +171,9 @@ def map_joints(source_names: Sequence[str], target_names: Sequence[str],
             raise ConfigError(f"joint map: source joint {s_name!r} is mapped twice")
         result[ti] = si
         used.add(si)
-    conv_s, conv_t = detect_convention(src_norm), detect_convention(tgt_norm)
     exact = (src_norm, tgt_norm)
-    canon = (to_canonical(src_norm, conv_s), to_canonical(tgt_norm, conv_t))
-    passes = [exact, canon] if conv_s == conv_t else [canon, exact]
+    canon = (src.canonical, tgt.canonical)
+    passes = [exact, canon] if src.convention == tgt.convention else [canon, exact]
     for s_keys, t_keys in passes:
         first: dict[str, int] = {}
         for si, key in enumerate(s_keys):
@@ -114,6 +187,32 @@ def map_joints(source_names: Sequence[str], target_names: Sequence[str],
                 result[ti] = si
                 used.add(si)
     return dict(sorted(result.items()))
+
+
+def _mapping(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None) -> dict[int, int]:
+    """``map_joints`` of a clip onto a character with both rests; a ``RetargetError`` that says
+    what is missing when nothing maps."""
+    src = humanoid_labels(motion.joint_names, motion_rests(motion))
+    tgt = humanoid_labels(character.joint_names, character_rests(character))
+    mapping = _match(motion.joint_names, character.joint_names, joint_map, src, tgt)
+    if not mapping:
+        why = [_unlabelled(f"clip {motion.name!r}", motion.joint_names, src),
+               _unlabelled("character", character.joint_names, tgt)]
+        raise RetargetError(character.source or character.name,
+                            f"no joint of clip {motion.name!r} maps onto the character: "
+                            f"{'; '.join(w for w in why if w) or 'the two skeletons share no labelled joint'}; "
+                            f"pass a joint map")
+    return mapping
+
+
+def _unlabelled(what: str, names: Sequence[str], labels: Labels) -> str:
+    if not labels.missing:
+        return ""
+    named = f"{labels.convention} names" if labels.convention else \
+        f"joint names ({', '.join(map(str, names[:4]))}{', ...' if len(names) > 4 else ''}) follow no known convention"
+    shape = f"its skeleton is not a humanoid: {labels.reason}" if labels.reason else \
+        f"its shape does not place {', '.join(labels.missing)}"
+    return f"the {what} has {named} and {shape}"
 
 
 def _find_name(name: str, names: Sequence[str], normalized: list[str], what: str) -> int:
@@ -231,7 +330,6 @@ def retarget(motion: Motion, character: Character, frames: Sequence[int] | np.nd
     Returns ``Pose`` with rotations (p, k, 4) local deltas on the character's bind pose and
     root_translation (p, 3) in the character's world.
     """
-    where = character.source or character.name
     if root not in ("drop", "keep"):
         raise ConfigError(f"root must be 'drop' or 'keep', got {root!r}")
     idx = np.arange(motion.n_frames) if frames is None else np.asarray(frames).reshape(-1)
@@ -240,11 +338,7 @@ def retarget(motion: Motion, character: Character, frames: Sequence[int] | np.nd
     if idx.size and (not np.issubdtype(idx.dtype, np.integer) or idx.min() < 0 or idx.max() >= motion.n_frames):
         raise RetargetError(motion.source or motion.name,
                             f"frames must be integers in 0..{motion.n_frames - 1}, got {idx[:8].tolist()}")
-    mapping = map_joints(motion.joint_names, character.joint_names, joint_map)
-    if not mapping:
-        raise RetargetError(where, f"no joint of clip {motion.name!r} maps onto the character "
-                                   f"(clip joints {motion.joint_names[:5]}..., character joints "
-                                   f"{character.joint_names[:5]}...); pass a joint map")
+    mapping = _mapping(motion, character, joint_map)
     k = character.n_joints
     parents = np.asarray(character.parents)
     depth = joint_depths(parents)  # (k,); validates the order
@@ -320,9 +414,7 @@ def size_ratio(motion: Motion, character: Character, joint_map: Mapping[str, str
                rest_frame: int | str | None = None) -> float:
     """Character / clip size as ``retarget(root="keep")`` scales the root: summed lengths of the
     mapped bones (character bind over clip rest reference)."""
-    mapping = map_joints(motion.joint_names, character.joint_names, joint_map)
-    if not mapping:
-        raise RetargetError(character.source or character.name, f"no joint of clip {motion.name!r} maps")
+    mapping = _mapping(motion, character, joint_map)
     _, rest_p, _ = clip_rest(motion, list(mapping.values()), rest_frame)
     bind_p = character.bind_global[:, :3, 3]
     kids = _children(np.asarray(character.parents))

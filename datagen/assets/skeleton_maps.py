@@ -1,11 +1,13 @@
 """Built-in joint-name maps: each naming convention's joints onto one canonical vocabulary.
 
-Keys are **normalized** names (``retarget.normalize_joint_name``: namespace prefix such as
-``mixamorig7:`` removed, lower case, no ``_ - . space``). The same normalized name can mean
-different joints in different conventions -- CMU ``Spine1`` is the chest, Mixamo ``Spine1`` the
-middle of the spine; mocapbank ``LeftShoulder`` is the upper arm, Mixamo ``LeftShoulder`` the
-clavicle -- so a skeleton's convention is detected first (``detect_convention``) and its own
-table is used.
+Keys are **normalized** names (``datagen.joint_names.normalize_joint_name``: namespace prefix
+such as ``mixamorig7:`` removed, lower case, no ``_ - . space``). The same normalized name can
+mean different joints in different conventions -- CMU ``Spine1`` is the chest, Mixamo ``Spine1``
+the middle of the spine; mocapbank ``LeftShoulder`` is the upper arm, Mixamo ``LeftShoulder`` the
+clavicle -- so a skeleton's convention is detected first (``detect_convention``, the one
+detector: retargeting uses it, and the readers report it as ``naming``) and its own table is
+used. Skeletons whose names follow none of these are labelled from their shape
+(``humanoid.find_humanoid``).
 
 Canonical names: ``hips``, ``spine`` (lowest spine joint), ``spine1`` (middle), ``chest`` (the
 one the neck and clavicles hang from), ``neck``, ``neck1``, ``head``, ``head_end``, ``jaw``,
@@ -16,6 +18,10 @@ one the neck and clavicles hang from), ``neck``, ``neck1``, ``head``, ``head_end
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+
+from ..joint_names import normalize_joint_name
 
 _SIDES = {"l": ("left", "l"), "r": ("right", "r")}
 _FINGERS = {"thumb": "thumb", "index": "index", "middle": "middle", "ring": "ring", "pinky": "pinky"}
@@ -137,10 +143,10 @@ CONVENTIONS: dict[str, dict[str, str]] = {
 MIN_HITS = 3  # a convention needs at least this many of a skeleton's names to be detected
 
 
-def detect_convention(normalized_names: list[str]) -> str | None:
-    """The convention whose table holds most of ``normalized_names`` (ties: table order), or
-    None when none holds ``MIN_HITS``."""
-    names = set(normalized_names)
+def detect_convention(joint_names: Sequence[str]) -> str | None:
+    """The convention whose table holds most of the (normalized) ``joint_names`` (ties: table
+    order), or None when none holds ``MIN_HITS``. Raw and normalized names give the same answer."""
+    names = {normalize_joint_name(n) for n in joint_names}
     best, hits = None, MIN_HITS - 1
     for conv, table in CONVENTIONS.items():
         n = sum(1 for nm in names if nm in table)

@@ -9,14 +9,14 @@ The stored frame is ``N @ asset``; ``to_asset = similarity_inverse(N)`` maps it 
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
 
 import numpy as np
 
 from datagen.constants import EPS_LENGTH, EXTENT
+from datagen.joint_names import normalize_joint_name
 
-__all__ = ["normalize_joint_name", "find_joint", "canonical_frame", "normalization", "similarity_inverse",
+__all__ = ["find_joint", "canonical_frame", "normalization", "similarity_inverse",
            "HIPS_NAMES", "LEFT_UP_LEG_NAMES", "RIGHT_UP_LEG_NAMES"]
 
 HIPS_NAMES = ("hips", "hip", "pelvis")
@@ -30,26 +30,10 @@ def _sided(side: str, short: str) -> tuple[str, ...]:
     return tuple(out)
 
 
-# normalized names (see normalize_joint_name): Mixamo LeftUpLeg, CMU LeftUpLeg, Poser lThigh,
-# Bandai UpperLeg_L, RobotExpressive UpperLeg.L, MocapBank LeftHip, Snap L_legUpper...
+# normalized names (``datagen.joint_names.normalize_joint_name``): Mixamo LeftUpLeg, CMU LeftUpLeg,
+# Poser lThigh, Bandai UpperLeg_L, RobotExpressive UpperLeg.L, MocapBank LeftHip, Maya L_legUpper_JNT
 LEFT_UP_LEG_NAMES = _sided("left", "l")
 RIGHT_UP_LEG_NAMES = _sided("right", "r")
-
-_NAMESPACE = re.compile(r"^.*[:|]")  # "mixamorig:Hips", "rig|Hips"
-_SUFFIX = re.compile(r"(\d+)?(bind)?(jnt)?$")  # Snap "L_legUpper0001_bind_JNT"
-
-
-def normalize_joint_name(name: str) -> str:
-    """Lowercase alphanumerics without namespace, ``Skeleton_`` prefix or ``NNNN_bind_JNT`` tail.
-
-    ``"mixamorig:LeftUpLeg" -> "leftupleg"``, ``"UpperLeg.L" -> "upperlegl"``,
-    ``"L_legUpper0001_bind_JNT" -> "llegupper"``.
-    """
-    s = _NAMESPACE.sub("", name)
-    s = re.sub(r"[^0-9a-z]", "", s.lower())
-    if s.startswith("skeleton"):
-        s = s[len("skeleton"):]
-    return _SUFFIX.sub("", s) or s
 
 
 def find_joint(joint_names: Sequence[str], candidates: Sequence[str]) -> int | None:
