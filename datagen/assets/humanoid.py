@@ -381,9 +381,8 @@ class _Finder:
             if not self.live[c]:
                 continue
             chain = [c]
-            while any(self.live[x] for x in self.kids[chain[-1]]):
-                kids = [x for x in self.kids[chain[-1]] if self.live[x]]
-                chain.append(max(kids, key=lambda x: len(self.subtree(x))))
+            while self.kids[chain[-1]]:  # through end joints too (Mixamo's unweighted Index4)
+                chain.append(max(self.kids[chain[-1]], key=lambda x: (len(self.subtree(x)), -x)))
             while chain and np.linalg.norm(self.pos[chain[0]] - ph) <= ZERO_BONE * self.height:
                 chain = chain[1:]  # a finger base at the wrist (CMU LeftFingerBase)
             if chain and np.linalg.norm(self.pos[chain[-1]] - ph) > ZERO_BONE * self.height:

@@ -64,6 +64,9 @@ from datagen.joint_names import normalize_joint_name
 DEGENERATE_REST_RATIO = 0.1
 # Aim sets whose directions span less than this (second/first singular value) count as one aim.
 COLLINEAR_AIM_RATIO = 0.05
+# Two rests are one skeleton when their joint positions agree within this fraction of the extent
+# (after a translation and a uniform scale; float32 files round at about 1e-7).
+SAME_SKELETON_TOL = 1e-5
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -147,15 +150,31 @@ def map_joints(source_names: Sequence[str], target_names: Sequence[str],
     user_map : {target joint name: source joint name, or None to leave it unmapped}; names are
       matched exactly, then after normalization. Unknown names raise ``ConfigError``.
     source_rests, target_rests : rest skeletons (``motion_rests``, ``character_rests``) whose
-      shape labels the humanoid joints the names leave unlabelled; empty: names only.
+      shape labels the humanoid joints the names leave unlabelled; empty: names only. When the
+      first rests are one skeleton (same tree, same rest shape up to scale) and every joint
+      matched so far is matched to itself, the joints left over are matched to themselves too.
     Returns {target index: source index}; each source joint drives at most one target.
     """
     return _match(source_names, target_names, user_map, humanoid_labels(source_names, source_rests),
-                  humanoid_labels(target_names, target_rests))
+                  humanoid_labels(target_names, target_rests),
+                  bool(source_rests and target_rests) and same_skeleton(source_rests[0], target_rests[0]))
+
+
+def same_skeleton(a: Skeleton, b: Skeleton) -> bool:
+    """True when ``a`` and ``b`` have the same parents and the same rest joint positions up to a
+    translation and a uniform scale (within ``SAME_SKELETON_TOL`` of b's extent)."""
+    if len(a.parents) != len(b.parents) or not np.array_equal(a.parents, b.parents) or not len(a.parents):
+        return False
+    pa, pb = a.positions - a.positions[0], b.positions - b.positions[0]  # (k, 3) each
+    na, nb = float(np.linalg.norm(pa)), float(np.linalg.norm(pb))
+    if na <= EPS_LENGTH or nb <= EPS_LENGTH:
+        return na <= EPS_LENGTH and nb <= EPS_LENGTH
+    extent = float(np.ptp(b.positions, axis=0).max())
+    return bool(np.abs(pb - pa * (nb / na)).max() <= SAME_SKELETON_TOL * extent)
 
 
 def _match(source_names: Sequence[str], target_names: Sequence[str], user_map: Mapping[str, str | None] | None,
-           src: Labels, tgt: Labels) -> dict[int, int]:
+           src: Labels, tgt: Labels, same: bool = False) -> dict[int, int]:
     src_norm = [normalize_joint_name(n) for n in source_names]
     tgt_norm = [normalize_joint_name(n) for n in target_names]
     result: dict[int, int] = {}
@@ -186,15 +205,19 @@ def _match(source_names: Sequence[str], target_names: Sequence[str], user_map: M
             if si is not None and si not in used:
                 result[ti] = si
                 used.add(si)
+    if same and all(t == s for t, s in result.items()):
+        result |= {j: j for j in range(len(target_names)) if j not in blocked and j not in used}
     return dict(sorted(result.items()))
 
 
 def _mapping(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None) -> dict[int, int]:
     """``map_joints`` of a clip onto a character with both rests; a ``RetargetError`` that says
     what is missing when nothing maps."""
-    src = humanoid_labels(motion.joint_names, motion_rests(motion))
-    tgt = humanoid_labels(character.joint_names, character_rests(character))
-    mapping = _match(motion.joint_names, character.joint_names, joint_map, src, tgt)
+    src_rests, tgt_rests = motion_rests(motion), character_rests(character)
+    src = humanoid_labels(motion.joint_names, src_rests)
+    tgt = humanoid_labels(character.joint_names, tgt_rests)
+    mapping = _match(motion.joint_names, character.joint_names, joint_map, src, tgt,
+                     same_skeleton(src_rests[0], tgt_rests[0]))
     if not mapping:
         why = [_unlabelled(f"clip {motion.name!r}", motion.joint_names, src),
                _unlabelled("character", character.joint_names, tgt)]
@@ -206,13 +229,16 @@ def _mapping(motion: Motion, character: Character, joint_map: Mapping[str, str |
 
 
 def _unlabelled(what: str, names: Sequence[str], labels: Labels) -> str:
+    """Why a skeleton's humanoid joints are not labelled ("" when they all are)."""
     if not labels.missing:
         return ""
-    named = f"{labels.convention} names" if labels.convention else \
-        f"joint names ({', '.join(map(str, names[:4]))}{', ...' if len(names) > 4 else ''}) follow no known convention"
-    shape = f"its skeleton is not a humanoid: {labels.reason}" if labels.reason else \
-        f"its shape does not place {', '.join(labels.missing)}"
-    return f"the {what} has {named} and {shape}"
+    if labels.convention:
+        named = f"the {what}'s {labels.convention} names leave {', '.join(labels.missing)} unlabelled"
+    else:
+        named = (f"the {what}'s joint names ({', '.join(map(str, names[:4]))}{', ...' if len(names) > 4 else ''}) "
+                 f"follow no known convention")
+    shape = f"its skeleton is not a humanoid ({labels.reason})" if labels.reason else "its shape does not place them"
+    return f"{named} and {shape}"
 
 
 def _find_name(name: str, names: Sequence[str], normalized: list[str], what: str) -> int:
