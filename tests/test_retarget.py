@@ -9,7 +9,8 @@ import pytest
 from datagen.assets.bvh import chain_fk, parse_bvh, read_bvh
 from datagen.assets.character import Character
 from datagen.assets.motion import Motion
-from datagen.assets.retarget import clip_rest, is_degenerate_rest, map_joints, retarget, size_ratio
+from datagen.assets.retarget import (character_rests, clip_rest, is_degenerate_rest, map_joints, motion_rests,
+                                     retarget, size_ratio)
 from datagen.assets.skeleton_maps import CONVENTIONS, detect_convention
 from datagen.errors import ConfigError, RetargetError
 from datagen.geometry.transforms import axis_angle_to_quat, matrix_to_trs, quat_to_matrix, trs_to_matrix
@@ -354,8 +355,10 @@ def test_unmapped_joints_keep_rest_and_children_stay_right():
     names = list(m.joint_names)
     names[names.index("LeftForeArm")] = "Gizmo"  # unknown to every table
     ch = _character_from(m, _fk_world(m)[0], names=names)
-    pose = retarget(m, ch)
     gi = names.index("Gizmo")
+    # the clip's own skeleton: the joint no name matches is matched to itself, unless blocked
+    assert map_joints(m.joint_names, names, None, motion_rests(m), character_rests(ch))[gi] == gi
+    pose = retarget(m, ch, joint_map={"Gizmo": None})
     np.testing.assert_allclose(np.abs(pose.rotations[:, gi, 0]), 1.0, atol=1e-12)  # identity delta
     got = pose_fk(ch, pose)
     _, clip = chain_fk(m.parents, m.rotations, m.translations)
