@@ -157,10 +157,12 @@ pairs_per_shard = 6
 """
     body = body.replace("[motions]\nprocedural = true", '[motions]\nprocedural = true\nglobs = ["bad/clips/*.bvh"]')
     m = manifest(tmp_path, body)
-    # a valid BVH whose joints match nothing on the character
+    # a valid BVH whose joints match nothing on the character, by name or by shape (all at one point)
     from datagen.manifest import ensure_procedural
     clip = read_bvh(sorted((ensure_procedural(load_manifest(m)) / "motions").glob("*.bvh"))[0])
     clip.joint_names = [f"Unknown{i}" for i in range(clip.n_joints)]
+    clip.offsets = np.zeros_like(clip.offsets)
+    clip.translations = np.zeros_like(clip.translations)
     write_bvh(clip, bad / "clips" / "zz_unknown_joints.bvh")
 
     plan = make_plan(load_manifest(m))

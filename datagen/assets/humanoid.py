@@ -100,7 +100,7 @@ class _Refused(Exception):
 
 
 def find_humanoid(parents: np.ndarray, positions: np.ndarray, up: np.ndarray | None = None,
-                  active: np.ndarray | None = None) -> Humanoid:
+                  active: np.ndarray | None = None, names: list[str] | None = None) -> Humanoid:
     """Label the humanoid joints of a skeleton from its tree and rest geometry.
 
     parents : (k,) int, -1 for roots, topologically ordered (parents before children).
@@ -108,6 +108,7 @@ def find_humanoid(parents: np.ndarray, positions: np.ndarray, up: np.ndarray | N
     up : (3,) float64 the world up axis (default +Y).
     active : (k,) bool, joints that count as leaves and chain ends (default all); branching is
       read from the whole tree.
+    names : k joint names, only to name joints in ``reason`` (default ``#<index>``).
     Returns a ``Humanoid``; a skeleton that is not an upright humanoid comes back with
     ``reason`` set and no labels, never with a guess.
     """
@@ -122,15 +123,16 @@ def find_humanoid(parents: np.ndarray, positions: np.ndarray, up: np.ndarray | N
     up = up / max(float(np.linalg.norm(up)), EPS_LENGTH)
     active = np.ones(k, dtype=bool) if active is None else np.asarray(active, dtype=bool)
     try:
-        labels = _Finder(parents, pos, up, active).run()
+        labels = _Finder(parents, pos, up, active, names).run()
     except _Refused as e:
         return Humanoid({}, CORE, str(e))
     return Humanoid(labels, tuple(c for c in CORE if c not in labels), None)
 
 
 class _Finder:
-    def __init__(self, parents, pos, up, active):
+    def __init__(self, parents, pos, up, active, names):
         self.parents, self.pos, self.up = parents, pos, up
+        self.names = list(names) if names is not None else [f"#{j}" for j in range(len(parents))]
         k = len(parents)
         self.kids: list[list[int]] = [[] for _ in range(k)]
         for j, p in enumerate(parents):
@@ -203,8 +205,8 @@ class _Finder:
         spine = self.find_spine(hips, feet)
         lean = np.degrees(np.arccos(np.clip(_unit(self.pos[spine[-1]] - self.pos[hips]) @ self.up, -1, 1)))
         if lean > MAX_SPINE_LEAN_DEG:
-            raise _Refused(f"its spine (joint {hips} to joint {spine[-1]}) leans {lean:.0f} degrees from the "
-                           f"up axis; an upright humanoid leans at most {MAX_SPINE_LEAN_DEG:.0f}")
+            raise _Refused(f"its spine ({self.names[hips]} to {self.names[spine[-1]]}) leans {lean:.0f} degrees "
+                           f"from the up axis; an upright humanoid leans at most {MAX_SPINE_LEAN_DEG:.0f}")
         arms = self.find_arms(spine)
         labels: dict[str, int] = {"hips": hips}
         labels |= self.trunk_labels(spine, arms)

@@ -2,8 +2,10 @@
 
 Characters (.glb, .gltf, .fbx): vertex / face / joint counts, naming convention, weight
 statistics, bind vs scene-graph rest difference, units. Motions (.bvh): joints (End Sites
-excluded), frames, frame time, rotation orders. ``--json`` prints exactly one JSON object with
-``kind`` = "character" or "motion". A bad file raises an ``AssetError`` (the CLI prints one line).
+excluded), frames, frame time, rotation orders. Both: the humanoid joints retargeting finds
+(``retarget.humanoid_labels``: by names, else by shape), the core joints it could not place,
+and why the shape could not help. ``--json`` prints exactly one JSON object with ``kind`` =
+"character" or "motion". A bad file raises an ``AssetError`` (the CLI prints one line).
 """
 
 from __future__ import annotations
@@ -16,7 +18,23 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import AssetFormatError, DatagenError, UnsupportedAssetError
+from .humanoid import GROUPS
 from .loader import CHARACTER_EXTENSIONS, load_character
+from .retarget import character_rests, humanoid_labels, motion_rests
+
+
+def describe_humanoid(names: list[str], rests) -> dict:
+    """The humanoid labels of a skeleton as ``inspect`` prints them: {canonical: joint name} in
+    joint order, which of them the shape placed, the core joints not placed, the convention and
+    the shape's refusal (None)."""
+    lab = humanoid_labels(names, rests)
+    return {
+        "convention": lab.convention,
+        "joints": {c: names[j] for j, c in enumerate(lab.canonical) if c},
+        "by_shape": [c for c, by in zip(lab.canonical, lab.by) if by == "shape"],
+        "not_placed": list(lab.missing),
+        "shape_refused": lab.reason,
+    }
 
 
 def describe_character(path: str) -> dict:
@@ -44,6 +62,7 @@ def describe_character(path: str) -> dict:
         "unit_meters": float(c.unit_meters),
         "up_axis": c.up_axis,
         "report": c.report,
+        "humanoid": describe_humanoid(list(c.joint_names), character_rests(c)),
     }
 
 
@@ -71,6 +90,7 @@ def describe_motion(path: str) -> dict:
         "duration_s": float(m.n_frames * m.frame_time),
         "channel_orders": dict(orders),
         "root_channels": list(m.channels[0]) if m.channels else [],
+        "humanoid": describe_humanoid(list(m.joint_names), motion_rests(m)),
     }
 
 
@@ -90,11 +110,34 @@ def describe(path: str) -> dict:
         raise AssetFormatError(path, f"could not read the file ({type(e).__name__}: {e})") from e
 
 
+def _humanoid_text(h: dict) -> list[str]:
+    joints, shape = h["joints"], set(h["by_shape"])
+    named = f"{len(joints) - len(shape)} by {h['convention']} names" if h["convention"] else "names unknown"
+    lines = [f"  humanoid: {len(joints)} joints labelled ({named}, {len(shape)} by shape); not placed: "
+             f"{', '.join(h['not_placed']) or 'none'}"]
+    if h["shape_refused"]:
+        lines.append(f"    shape refused: {h['shape_refused']}")
+    grouped = set()
+    for group, members in GROUPS.items():
+        got = [f"{c[len(group) - 3:] if group != 'trunk' else c}={joints[c]}{'*' * (c in shape)}"
+               for c in members if c in joints]
+        grouped |= set(members)
+        if got:
+            lines.append(f"    {group}: {' '.join(got)}")
+    rest = [f"{c}={n}" for c, n in joints.items() if c not in grouped]
+    if rest:
+        lines.append(f"    other: {' '.join(rest)}")
+    if shape:
+        lines.append("    (* placed by shape)")
+    return lines
+
+
 def _text(d: dict) -> str:
     if d["kind"] == "motion":
         orders = ", ".join(f"{o} x{n}" for o, n in d["channel_orders"].items())
-        return (f"{d['path']}: motion, {d['joints']} joints (+{d['end_sites']} End Sites), {d['frames']} frames, "
-                f"frame time {d['frame_time']:g} s ({d['fps'] or 0:.4g} fps), rotation orders: {orders}")
+        return "\n".join([f"{d['path']}: motion, {d['joints']} joints (+{d['end_sites']} End Sites), {d['frames']} "
+                          f"frames, frame time {d['frame_time']:g} s ({d['fps'] or 0:.4g} fps), rotation orders: "
+                          f"{orders}"] + _humanoid_text(d["humanoid"]))
     r = d["report"]
     lines = [
         f"{d['path']}: character ({r.get('format', '?')}), {d['vertices']} vertices, {d['faces']} triangles, "
@@ -106,7 +149,7 @@ def _text(d: dict) -> str:
         f"  bind vs scene-graph rest: {d['bind_vs_scene_rest']:.3g} (0 = the rest is the bind pose)",
         f"  units: {d['unit_meters']:g} m per unit, up {d['up_axis']}, bbox {np.round(d['bbox_min'], 4).tolist()} .. "
         f"{np.round(d['bbox_max'], 4).tolist()}",
-    ]
+    ] + _humanoid_text(d["humanoid"])
     return "\n".join(lines)
 
 

@@ -106,7 +106,7 @@ def humanoid_labels(names: Sequence[str], rests: Sequence[Skeleton] = ()) -> Lab
     reason = None
     if rests and any(c not in placed for c in CORE):
         for rest in rests:
-            found = find_humanoid(*rest)
+            found = find_humanoid(*rest, names=list(names))
             if found.reason is None:
                 break
         reason = found.reason
