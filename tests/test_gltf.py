@@ -345,11 +345,25 @@ def test_other_extension_and_bad_json(tmp_path):
     _fails(tmp_path / "b.gltf", AssetFormatError, "JSON")
 
 
-def test_node_cycle_and_bad_child(tmp_path):
+def test_node_cycle_two_parents_and_bad_child(tmp_path):
     g = Gltf()
-    g.doc["nodes"][2]["children"] = [1]
+    g.doc["nodes"][2]["children"] = [1]  # the tip holds its parent
     g.glb(tmp_path / "c.glb")
-    _fails(tmp_path / "c.glb", AssetFormatError, "cycle")
+    _fails(tmp_path / "c.glb", AssetFormatError,
+           "cycle: nodes[2] ('tip').children holds nodes[1] ('root'), an ancestor of nodes[2]")
+    g = Gltf()  # a cycle away from the scene's tree, through an unnamed node
+    g.doc["nodes"] += [{"name": "a", "children": [4]}, {"children": [5]}, {"name": "c", "children": [3]}]
+    g.glb(tmp_path / "c3.glb")
+    _fails(tmp_path / "c3.glb", AssetFormatError, "nodes[3] -> nodes[4] -> nodes[5] -> nodes[3]")
+    g = Gltf()
+    g.doc["nodes"][2]["children"] = [2]
+    g.glb(tmp_path / "self.glb")
+    _fails(tmp_path / "self.glb", AssetFormatError, "nodes[2] ('tip') lists itself as a child")
+    g = Gltf()
+    g.doc["nodes"][0]["children"] = [2]  # the tip under the mesh node and under the root
+    g.glb(tmp_path / "two.glb")
+    _fails(tmp_path / "two.glb", AssetFormatError,
+           "nodes[2] ('tip') has two parents, nodes[0] ('body') and nodes[1] ('root')")
     g = Gltf()
     g.doc["nodes"][1]["children"] = [99]
     g.glb(tmp_path / "d.glb")

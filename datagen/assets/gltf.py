@@ -301,7 +301,9 @@ def node_local(node: dict, i: int, path: str) -> np.ndarray:
 def scene_graph(doc: dict, path: str) -> tuple[np.ndarray, list[int]]:
     """Parent of every node (-1 for roots) and a depth-first order (roots in index order).
 
-    Returns (parent (N,) int64, order list of node indices). Nodes with two parents or cycles fail.
+    Returns (parent (N,) int64, order list of node indices). A node listed as the child of two
+    nodes, or a cycle (a node among its own descendants), is an ``AssetFormatError`` naming the
+    nodes.
     """
     nodes = doc.get("nodes", [])
     if not isinstance(nodes, list):
@@ -312,10 +314,13 @@ def scene_graph(doc: dict, path: str) -> tuple[np.ndarray, list[int]]:
         if not isinstance(node, dict):
             raise AssetFormatError(path, f"nodes[{i}] is not an object")
         for c in node.get("children", []):
-            if not isinstance(c, int) or not 0 <= c < n or c == i:
+            if not isinstance(c, int) or isinstance(c, bool) or not 0 <= c < n:
                 raise AssetFormatError(path, f"nodes[{i}].children has {c!r}; expected another node index < {n}")
+            if c == i:
+                raise AssetFormatError(path, f"{_node(nodes, i)} lists itself as a child; glTF nodes form a tree")
             if parent[c] >= 0:
-                raise AssetFormatError(path, f"nodes[{c}] has two parents ({parent[c]} and {i}); glTF nodes form a tree")
+                raise AssetFormatError(path, f"{_node(nodes, c)} has two parents, {_node(nodes, int(parent[c]))} "
+                                             f"and {_node(nodes, i)}; glTF nodes form a tree")
             parent[c] = i
     order: list[int] = []
     for r in np.flatnonzero(parent < 0):
@@ -325,8 +330,25 @@ def scene_graph(doc: dict, path: str) -> tuple[np.ndarray, list[int]]:
             order.append(i)
             stack.extend(reversed(nodes[i].get("children", [])))
     if len(order) != n:
-        raise AssetFormatError(path, f"the node hierarchy has a cycle ({n - len(order)} nodes unreachable from a root)")
+        # every node off the tree has one parent, so walking up from one ends in a cycle
+        u, seen = min(set(range(n)) - set(order)), []
+        while u not in seen:
+            seen.append(u)
+            u = int(parent[u])
+        cycle = seen[seen.index(u):]  # child -> parent
+        first = min(cycle)
+        i = cycle.index(first)
+        down = [first] + (cycle[i + 1:] + cycle[:i])[::-1]  # parent -> child, from its lowest index
+        raise AssetFormatError(path, f"the node hierarchy has a cycle: {_node(nodes, down[-1])}.children holds "
+                                     f"{_node(nodes, first)}, an ancestor of nodes[{down[-1]}] "
+                                     f"({' -> '.join(f'nodes[{c}]' for c in down + [first])})")
     return parent, order
+
+
+def _node(nodes: list, i: int) -> str:
+    """``nodes[i]`` with its name, for messages."""
+    name = nodes[i].get("name")
+    return f"nodes[{i}] ({name!r})" if isinstance(name, str) and name else f"nodes[{i}]"
 
 
 def world_transforms(locals_: np.ndarray, parent: np.ndarray, order: list[int]) -> np.ndarray:
