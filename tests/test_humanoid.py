@@ -205,3 +205,37 @@ def test_inspect_prints_the_mapping_and_what_it_could_not_place(capsys):
     assert "l_arm: clavicle=Shoulder.L upperarm=UpperArm.L forearm=LowerArm.L" in out
     assert main(["inspect", str(realdata_file("mocapbank_test.bvh"))]) == 0
     assert "trunk: hips=Hips spine=Chest chest=Chest2 neck=Neck head=Head" in capsys.readouterr().out
+
+
+def test_a_build_over_bitmoji_and_bvh_clips_yields_pairs(tmp_path):
+    """The issue's measurement: bitmoji yielded nothing ("no joint of clip ... maps onto")."""
+    import pyarrow.parquet as pq
+
+    clips = [realdata_file(n) for n in ("cmu_walk_delfem2.bvh", "mocapbank_test.bvh", "bandai1_bow_normal_001.bvh")]
+    m = tmp_path / "bitmoji.toml"
+    m.write_text(f"""
+[dataset]
+seed = 3
+[characters]
+globs = ["{realdata_file('bitmoji.glb')}"]
+[motions]
+globs = {json.dumps([str(c) for c in clips])}
+[splits.train]
+characters = "rest"
+motions = "rest"
+[pairs]
+targets_per_source = 1
+source_frames = {{ mode = "stride", count = 1, stride = 10, start = 5 }}
+rest_source_prob = 0.0
+rest_target_prob = 0.0
+[geometry]
+n_points = 2048
+n_anchors = 256
+n_completion = 64
+[shards]
+pairs_per_shard = 8
+""")
+    out = tmp_path / "out"
+    assert main(["build", str(m), "--out", str(out), "--jobs", "1", "--quiet"]) == 0  # 0: no pair failed
+    assert sum(pq.read_metadata(p).num_rows for p in out.rglob("shard-*.parquet")) == len(clips)
+    assert main(["validate", str(out)]) == 0
