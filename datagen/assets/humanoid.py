@@ -46,9 +46,6 @@ FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 # fills in), and the joints ``missing`` reports.
 CORE = ("hips", "chest", "head") + tuple(f"{s}_{j}" for s in SIDES for j in (
     "upperarm", "forearm", "hand", "thigh", "shin", "foot"))
-# Without these the skeleton is refused rather than half mapped.
-REQUIRED = ("hips", "chest", "head") + tuple(f"{s}_{j}" for s in SIDES for j in (
-    "upperarm", "forearm", "thigh", "shin"))
 # Labels that belong together: the shape's labels of a group are used only where they agree
 # with every name label of that group (see retarget.humanoid_labels).
 GROUPS = {"trunk": ("hips", "spine", "spine1", "chest", "neck", "neck1", "head")}
@@ -96,7 +93,7 @@ class Humanoid:
 
 
 class _Refused(Exception):
-    pass
+    """The skeleton is not an upright humanoid; the message says why."""
 
 
 def find_humanoid(parents: np.ndarray, positions: np.ndarray, up: np.ndarray | None = None,

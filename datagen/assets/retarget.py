@@ -155,9 +155,7 @@ def map_joints(source_names: Sequence[str], target_names: Sequence[str],
       matched so far is matched to itself, the joints left over are matched to themselves too.
     Returns {target index: source index}; each source joint drives at most one target.
     """
-    return _match(source_names, target_names, user_map, humanoid_labels(source_names, source_rests),
-                  humanoid_labels(target_names, target_rests),
-                  bool(source_rests and target_rests) and same_skeleton(source_rests[0], target_rests[0]))
+    return _map(source_names, target_names, user_map, source_rests, target_rests)[0]
 
 
 def same_skeleton(a: Skeleton, b: Skeleton) -> bool:
@@ -173,8 +171,11 @@ def same_skeleton(a: Skeleton, b: Skeleton) -> bool:
     return bool(np.abs(pb - pa * (nb / na)).max() <= SAME_SKELETON_TOL * extent)
 
 
-def _match(source_names: Sequence[str], target_names: Sequence[str], user_map: Mapping[str, str | None] | None,
-           src: Labels, tgt: Labels, same: bool = False) -> dict[int, int]:
+def _map(source_names: Sequence[str], target_names: Sequence[str], user_map: Mapping[str, str | None] | None,
+         source_rests: Sequence[Skeleton], target_rests: Sequence[Skeleton]) -> tuple[dict[int, int], Labels, Labels]:
+    """``map_joints``, with the two skeletons' labels."""
+    src, tgt = humanoid_labels(source_names, source_rests), humanoid_labels(target_names, target_rests)
+    same = bool(source_rests and target_rests) and same_skeleton(source_rests[0], target_rests[0])
     src_norm = [normalize_joint_name(n) for n in source_names]
     tgt_norm = [normalize_joint_name(n) for n in target_names]
     result: dict[int, int] = {}
@@ -207,17 +208,14 @@ def _match(source_names: Sequence[str], target_names: Sequence[str], user_map: M
                 used.add(si)
     if same and all(t == s for t, s in result.items()):
         result |= {j: j for j in range(len(target_names)) if j not in blocked and j not in used}
-    return dict(sorted(result.items()))
+    return dict(sorted(result.items())), src, tgt
 
 
 def _mapping(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None) -> dict[int, int]:
     """``map_joints`` of a clip onto a character with both rests; a ``RetargetError`` that says
     what is missing when nothing maps."""
-    src_rests, tgt_rests = motion_rests(motion), character_rests(character)
-    src = humanoid_labels(motion.joint_names, src_rests)
-    tgt = humanoid_labels(character.joint_names, tgt_rests)
-    mapping = _match(motion.joint_names, character.joint_names, joint_map, src, tgt,
-                     same_skeleton(src_rests[0], tgt_rests[0]))
+    mapping, src, tgt = _map(motion.joint_names, character.joint_names, joint_map, motion_rests(motion),
+                             character_rests(character))
     if not mapping:
         why = [_unlabelled(f"clip {motion.name!r}", motion.joint_names, src),
                _unlabelled("character", character.joint_names, tgt)]
