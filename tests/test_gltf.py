@@ -8,6 +8,8 @@ import base64
 import copy
 import json
 import struct
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -448,3 +450,11 @@ def test_malformed_document_types(tmp_path):
     g.doc["skins"][0]["joints"] = [1, 5]
     g.glb(tmp_path / "j.glb")
     _fails(tmp_path / "j.glb", AssetFormatError, "joints")
+
+
+def test_readers_do_not_import_the_loader():
+    """loader.py dispatches to gltf.py and fbx.py; they share readers.py, never import loader."""
+    code = ("import sys, datagen.assets.gltf, datagen.assets.fbx; "
+            "print('datagen.assets.loader' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -99,3 +102,10 @@ def test_normalization_bounds_and_inverse():
         normalization(np.eye(4), [np.ones((3, 3))])
     with pytest.raises(ValueError, match="no"):
         normalization(np.eye(4), [np.zeros((0, 3))])
+
+
+def test_geometry_does_not_import_assets():
+    """The layers import downwards: the shared name normalizer sits at the package root."""
+    code = "import sys, datagen.geometry.normalize; print(any(m.startswith('datagen.assets') for m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

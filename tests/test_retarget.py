@@ -212,10 +212,12 @@ def pose_fk(character: Character, pose) -> np.ndarray:
     ("mixamorig:LeftArm", "leftarm"), ("mixamorig1:LeftArm", "leftarm"), ("mixamorig7:Left_Arm", "leftarm"),
     ("mixamorig_LeftArm", "leftarm"), ("Character1:Hips", "hips"), ("rig|Spine.001", "spine001"),
     ("UpperArm.L", "upperarml"), ("upper-arm L", "upperarml"), ("Skeleton_arm_joint_L__4_", "skeletonarmjointl4"),
-    ("HIPS", "hips"), ("mixamorig", "mixamorig"),
+    ("HIPS", "hips"), ("mixamorig", "mixamorig"), ("L_armUpper0001_bind_JNT", "larmupper0001"),
+    ("C_spine_JNT", "cspine"), ("JNT", "jnt"), ("#12", "#12"),
 ])
 def test_normalize_joint_name(raw, key):
     assert normalize_joint_name(raw) == key
+    assert normalize_joint_name(key) == key  # idempotent: raw and normalized names detect alike
 
 
 def test_map_same_convention_is_exact():
