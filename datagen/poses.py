@@ -31,9 +31,9 @@ import numpy as np
 
 from .assets.character import Character
 from .assets.motion import Pose
-from .joint_names import normalize_joint_name
 from .geometry.cylinders import bone_tails
 from .geometry.transforms import axis_angle_to_quat, quat_mul
+from .joint_names import normalize_joint_name
 
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 #: (min, max) flexion degrees per joint of a finger, and abduction range of its first joint

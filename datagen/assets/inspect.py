@@ -119,8 +119,7 @@ def _humanoid_text(h: dict) -> list[str]:
         lines.append(f"    shape refused: {h['shape_refused']}")
     grouped = set()
     for group, members in GROUPS.items():
-        got = [f"{c[len(group) - 3:] if group != 'trunk' else c}={joints[c]}{'*' * (c in shape)}"
-               for c in members if c in joints]
+        got = [f"{c if group == 'trunk' else c[2:]}={joints[c]}{'*' * (c in shape)}" for c in members if c in joints]
         grouped |= set(members)
         if got:
             lines.append(f"    {group}: {' '.join(got)}")
