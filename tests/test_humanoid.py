@@ -87,6 +87,10 @@ def test_real_humanoids_without_names_agree_with_their_names(name):
     fingers = [c for c in by_names if any(w in c for w in FINGER_WORDS)]
     if name in ("Xbot.glb", "Y_Bot.fbx", "Samba_Dancing.fbx"):  # Mixamo: 2 x 5 fingers x 4 joints
         assert len(fingers) == 40 and all(by_shape.get(c) == by_names[c] for c in fingers)
+    m = read_bvh(realdata_file("cmu_walk_delfem2.bvh"))  # and a clip maps onto the same joints
+    named = map_joints(m.joint_names, ch.joint_names, None, motion_rests(m), character_rests(ch))
+    unnamed = map_joints(m.joint_names, _unnamed(ch).joint_names, None, motion_rests(m), character_rests(ch))
+    assert all(unnamed[by_names[c]] == named[by_names[c]] for c in CORE)
 
 
 def test_bitmoji_maya_names_are_placed_by_shape():

@@ -28,6 +28,10 @@ the skeleton alone, or says why the skeleton is not an upright humanoid:
 Everything is relative to the skeleton's height, so units do not matter. Leaves of joints that
 deform nothing can be left out with ``active`` (a character's unweighted end joints such as
 Mixamo's ``HeadTop_End``).
+
+Limits: the rest must stand (T-pose, A-pose; not sitting, not arms above the head); a head-top
+end joint that counts (weighted, or in a clip) and has no siblings is read as the head (its
+parent as ``neck1``); quadrupeds, props and single chains are refused, never half mapped.
 """
 
 from __future__ import annotations
