@@ -8,12 +8,15 @@ import base64
 import copy
 import json
 import struct
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from datagen.assets.gltf import load_gltf
-from datagen.assets.loader import load_character, naming_convention
+from datagen.assets.loader import load_character
+from datagen.assets.skeleton_maps import detect_convention
 from datagen.assets.weights import clean_weights
 from datagen.constants import MAX_INFLUENCES
 from datagen.errors import (AssetError, AssetFormatError, SkinError, UnsafeAssetError,
@@ -181,14 +184,15 @@ def test_robot_rigid_parts_and_unnormalized_weights_counted():
         load_character(realdata_file("RobotExpressive.glb"), strict=True)
 
 
-def test_naming_conventions():
-    assert naming_convention(["mixamorig:Hips", "mixamorig:Spine"]) == "mixamo"
-    assert naming_convention(["Hips", "LHipJoint", "LeftUpLeg", "LowerBack", "Spine1", "Neck1"]) == "cmu"
-    assert naming_convention(["Hips", "UpperArm.L", "UpperArm.R", "Hand.L"]) == "blender-lr"
-    assert naming_convention(["#1", "#2"]) == "other"
-    if CHARACTERS.is_dir():
-        assert load_character(realdata_file("Xbot.glb")).report["naming"] == "mixamo"
-        assert load_character(realdata_file("delfem2_rig_transfer_from_bvh.glb")).report["naming"] == "cmu"
+def test_naming_is_the_retargeting_convention():
+    """The reader's ``naming`` is ``skeleton_maps.detect_convention``, the one the retargeter uses."""
+    if not CHARACTERS.is_dir():
+        pytest.skip(f"real characters not present at {CHARACTERS}")
+    want = {"Xbot.glb": "mixamo", "delfem2_rig_transfer_from_bvh.glb": "cmu", "RobotExpressive.glb": "blender",
+            "CesiumMan.glb": "cesium_man", "bitmoji.glb": "other", "Fox.glb": "other"}
+    for name, conv in want.items():
+        c = load_character(realdata_file(name))
+        assert c.report["naming"] == conv == (detect_convention(c.joint_names) or "other"), name
 
 
 # --- minimal glTF builder ------------------------------------------------------------------------------
@@ -343,11 +347,25 @@ def test_other_extension_and_bad_json(tmp_path):
     _fails(tmp_path / "b.gltf", AssetFormatError, "JSON")
 
 
-def test_node_cycle_and_bad_child(tmp_path):
+def test_node_cycle_two_parents_and_bad_child(tmp_path):
     g = Gltf()
-    g.doc["nodes"][2]["children"] = [1]
+    g.doc["nodes"][2]["children"] = [1]  # the tip holds its parent
     g.glb(tmp_path / "c.glb")
-    _fails(tmp_path / "c.glb", AssetFormatError, "cycle")
+    _fails(tmp_path / "c.glb", AssetFormatError,
+           "cycle: nodes[2] ('tip').children holds nodes[1] ('root'), an ancestor of nodes[2]")
+    g = Gltf()  # a cycle away from the scene's tree, through an unnamed node
+    g.doc["nodes"] += [{"name": "a", "children": [4]}, {"children": [5]}, {"name": "c", "children": [3]}]
+    g.glb(tmp_path / "c3.glb")
+    _fails(tmp_path / "c3.glb", AssetFormatError, "nodes[3] -> nodes[4] -> nodes[5] -> nodes[3]")
+    g = Gltf()
+    g.doc["nodes"][2]["children"] = [2]
+    g.glb(tmp_path / "self.glb")
+    _fails(tmp_path / "self.glb", AssetFormatError, "nodes[2] ('tip') lists itself as a child")
+    g = Gltf()
+    g.doc["nodes"][0]["children"] = [2]  # the tip under the mesh node and under the root
+    g.glb(tmp_path / "two.glb")
+    _fails(tmp_path / "two.glb", AssetFormatError,
+           "nodes[2] ('tip') has two parents, nodes[0] ('body') and nodes[1] ('root')")
     g = Gltf()
     g.doc["nodes"][1]["children"] = [99]
     g.glb(tmp_path / "d.glb")
@@ -432,3 +450,11 @@ def test_malformed_document_types(tmp_path):
     g.doc["skins"][0]["joints"] = [1, 5]
     g.glb(tmp_path / "j.glb")
     _fails(tmp_path / "j.glb", AssetFormatError, "joints")
+
+
+def test_readers_do_not_import_the_loader():
+    """loader.py dispatches to gltf.py and fbx.py; they share readers.py, never import loader."""
+    code = ("import sys, datagen.assets.gltf, datagen.assets.fbx; "
+            "print('datagen.assets.loader' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

@@ -9,11 +9,12 @@ import pytest
 from datagen.assets.bvh import chain_fk, parse_bvh, read_bvh
 from datagen.assets.character import Character
 from datagen.assets.motion import Motion
-from datagen.assets.retarget import (clip_rest, is_degenerate_rest, map_joints, normalize_joint_name,
+from datagen.assets.retarget import (character_rests, clip_rest, is_degenerate_rest, map_joints, motion_rests,
                                      retarget, size_ratio)
 from datagen.assets.skeleton_maps import CONVENTIONS, detect_convention
 from datagen.errors import ConfigError, RetargetError
 from datagen.geometry.transforms import axis_angle_to_quat, matrix_to_trs, quat_to_matrix, trs_to_matrix
+from datagen.joint_names import normalize_joint_name
 from tests.conftest import realdata_file
 from tests.test_bvh import SMALL
 
@@ -211,10 +212,12 @@ def pose_fk(character: Character, pose) -> np.ndarray:
     ("mixamorig:LeftArm", "leftarm"), ("mixamorig1:LeftArm", "leftarm"), ("mixamorig7:Left_Arm", "leftarm"),
     ("mixamorig_LeftArm", "leftarm"), ("Character1:Hips", "hips"), ("rig|Spine.001", "spine001"),
     ("UpperArm.L", "upperarml"), ("upper-arm L", "upperarml"), ("Skeleton_arm_joint_L__4_", "skeletonarmjointl4"),
-    ("HIPS", "hips"), ("mixamorig", "mixamorig"),
+    ("HIPS", "hips"), ("mixamorig", "mixamorig"), ("L_armUpper0001_bind_JNT", "larmupper0001"),
+    ("C_spine_JNT", "cspine"), ("JNT", "jnt"), ("#12", "#12"),
 ])
 def test_normalize_joint_name(raw, key):
     assert normalize_joint_name(raw) == key
+    assert normalize_joint_name(key) == key  # idempotent: raw and normalized names detect alike
 
 
 def test_map_same_convention_is_exact():
@@ -354,8 +357,10 @@ def test_unmapped_joints_keep_rest_and_children_stay_right():
     names = list(m.joint_names)
     names[names.index("LeftForeArm")] = "Gizmo"  # unknown to every table
     ch = _character_from(m, _fk_world(m)[0], names=names)
-    pose = retarget(m, ch)
     gi = names.index("Gizmo")
+    # the clip's own skeleton: the joint no name matches is matched to itself, unless blocked
+    assert map_joints(m.joint_names, names, None, motion_rests(m), character_rests(ch))[gi] == gi
+    pose = retarget(m, ch, joint_map={"Gizmo": None})
     np.testing.assert_allclose(np.abs(pose.rotations[:, gi, 0]), 1.0, atol=1e-12)  # identity delta
     got = pose_fk(ch, pose)
     _, clip = chain_fk(m.parents, m.rotations, m.translations)
