@@ -26,6 +26,10 @@ Schema (every key optional unless marked; unknown keys are errors)::
     [geometry]   n_points = 32768  n_anchors = 4096  n_completion = 512  alpha = 0.02
                  offset = 0.001  wrap = true  radius_ratio = 0.25  extent = 0.95
                  point_dtype = "float32" | "float16"
+                 target_surface = "outer" | "all"
+                     (where target_points and hence completion_anchors are sampled: "outer" skips
+                      the character's faces hidden inside other parts at the bind pose,
+                      ``geometry/outer.py``; "all" samples every face)
     [shards]     pairs_per_shard = 64
 
 Splits are resolved in file order; ``"rest"`` takes what earlier splits did not hold out.
@@ -64,14 +68,16 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
                  "n_completion": ((int,), constants.N_COMPLETION), "alpha": ((float,), constants.WRAP_ALPHA),
                  "offset": ((float,), constants.WRAP_OFFSET), "wrap": ((bool,), True),
                  "radius_ratio": ((float,), constants.CYLINDER_RADIUS_RATIO),
-                 "extent": ((float,), constants.EXTENT), "point_dtype": ((str,), "float32")},
+                 "extent": ((float,), constants.EXTENT), "point_dtype": ((str,), "float32"),
+                 "target_surface": ((str,), "outer")},
     "shards": {"pairs_per_shard": ((int,), 64)},
 }
 _FRAMES = {"mode": ((str,), "stride"), "count": ((int,), 4), "stride": ((int,), 30), "start": ((int,), 0)}
 _PROCEDURAL = {"count": ((int,), 4), "seed": ((int,), 0)}
 _SPLIT = {"characters": ((str, dict), "rest"), "motions": ((str, dict), "rest"), "max_sources": ((int,), -1)}
 _CHOICES = {("motions", "root_translation"): ("drop", "keep"), ("pairs", "skinning"): ("lbs", "dqs"),
-            ("geometry", "point_dtype"): ("float32", "float16"), ("source_frames", "mode"): ("stride", "random")}
+            ("geometry", "point_dtype"): ("float32", "float16"), ("source_frames", "mode"): ("stride", "random"),
+            ("geometry", "target_surface"): ("outer", "all")}
 
 
 def _check_table(where: str, table: dict, spec: dict) -> dict:

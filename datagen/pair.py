@@ -7,7 +7,9 @@ Stages (paper sections 3.2, 3.4, 3.5; supplement A.2, B.1), each a pure function
    then centre and scale so source and target fit in ``[-extent, extent]^3``;
 3. alpha-wrap the posed source (``wrap.py``), unless ``wrap = false`` (the clean ablation);
 4. sample points + unit face normals on the wrapped source and on the clean target
-   (``geometry/sampling.py``);
+   (``geometry/sampling.py``); with ``target_surface = "outer"`` the target is sampled on the
+   faces not hidden inside other parts at the bind pose (``geometry/outer.py``, decided once
+   per character by ``Skinner.hidden_faces``);
 5. skin weights of each source point from its exact closest point on the posed clean source
    (``geometry/correspond.py``); ``source_bone`` = joint of largest blended weight;
 6. exact FPS anchors on the source points, start index from the source's seed (``geometry/fps.py``);
@@ -35,7 +37,7 @@ import numpy as np
 from . import constants
 from .assets.character import Character
 from .assets.motion import Pose
-from .geometry import correspond, cylinders, fps, normalize, sampling, skinning
+from .geometry import correspond, cylinders, fps, normalize, outer, sampling, skinning
 from .geometry.transforms import apply, kabsch
 from .record import PairRecord
 from .wrap import wrap_mesh
@@ -54,10 +56,12 @@ class PairParams:
     radius_ratio: float = constants.CYLINDER_RADIUS_RATIO
     extent: float = constants.EXTENT
     skinning: str = "lbs"
+    target_surface: str = "outer"
 
     @classmethod
     def from_manifest(cls, geometry: dict, skinning: str) -> "PairParams":
-        keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "radius_ratio", "extent")
+        keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "radius_ratio", "extent",
+                "target_surface")
         return cls(**{k: geometry[k] for k in keys}, skinning=skinning)
 
 
@@ -88,6 +92,7 @@ class Skinner:
         c = character
         op = skinning.LinearBlendSkinner if method == "lbs" else skinning.DualQuaternionSkinner
         self._op = op(c.vertices, c.skin_joints, c.skin_weights, c.n_joints)  # built once per mesh
+        self._hidden: np.ndarray | None = None
 
     def globals(self, pose: Pose) -> np.ndarray:
         """(p, k, 4, 4) joint world transforms of the poses (deltas on the bind pose)."""
@@ -97,6 +102,25 @@ class Skinner:
         """globals_ (p, k, 4, 4) -> posed vertices (p, v, 3) float64."""
         mats = skinning.skin_matrices(globals_, self.character.inverse_bind)
         return np.ascontiguousarray(self._op(mats))
+
+    def hidden_faces(self) -> np.ndarray:
+        """(f,) bool: the character's faces on hidden inner surface at the bind pose
+        (``outer.hidden_faces`` probing at ``outer.contact_eps``), computed on first use and kept."""
+        if self._hidden is None:
+            c = self.character
+            self._hidden = outer.hidden_faces(c.vertices, c.faces, outer.contact_eps(c.vertices))
+        return self._hidden
+
+    def target_faces(self, surface: str) -> np.ndarray:
+        """The faces target points are sampled on: (f', 3) int, ``character.faces`` itself for
+        ``surface = "all"`` or when no face is hidden, else the faces not hidden (``"outer"``)."""
+        if surface not in ("outer", "all"):
+            raise ValueError(f"target_surface must be 'outer' or 'all', got {surface!r}")
+        faces = self.character.faces
+        if surface == "all":
+            return faces
+        hidden = self.hidden_faces()
+        return faces[~hidden] if hidden.any() else faces
 
 
 @dataclass(slots=True, eq=False)
@@ -185,12 +209,13 @@ def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng
     target_motion, target_frame).
     """
     timer = timer or StageTimer()
-    c = skinner.character
     with timer("skin"):
         g_t = skinner.globals(pose)[0]
         verts_t = skinner.vertices(g_t[None])[0]
+    with timer("outer"):
+        faces_t = skinner.target_faces(params.target_surface)  # bind-pose decision, once per character
     with timer("sample"):
-        tpts, tnrm, _, _ = sampling.sample_surface(verts_t, c.faces, params.n_points, rng)
+        tpts, tnrm, _, _ = sampling.sample_surface(verts_t, faces_t, params.n_points, rng)
     with timer("target"):
         return _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids)
 

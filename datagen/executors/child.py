@@ -94,7 +94,7 @@ def build_shard(task, journal=None) -> dict:
                 fail(p, timer.current or "pair", e)
 
     meta = SchemaMeta(geo["n_points"], geo["n_anchors"], geo["n_completion"], geo["point_dtype"],
-                      task.manifest_hash)
+                      task.manifest_hash, geo["target_surface"])
     with timer("write"):
         info = write_shard(records, task.path, meta)
     failures.sort(key=lambda f: f["pair_id"])

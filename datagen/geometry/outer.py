@@ -57,6 +57,14 @@ def probe_eps(vertices: np.ndarray) -> float:
     return constants.OUTER_PROBE_EPS * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
 
 
+def contact_eps(vertices: np.ndarray) -> float:
+    """Probe offset where parts touch: ``constants.OUTER_CONTACT_EPS`` of the bounding-box
+    diagonal (surface within ``probe_eps`` of another part, not inside it, stays outer; what the
+    training targets and the audit use). vertices : (v, 3) float."""
+    v = np.asarray(vertices, dtype=np.float64)
+    return constants.OUTER_CONTACT_EPS * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+
+
 def outer_mask(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray,
                eps: float | None = None, exact: bool = False) -> np.ndarray:
     """Which surface points lie on the outer surface.

@@ -14,7 +14,9 @@ With ``point_dtype="float16"`` the point-like float32 arrays (``FLOAT16_FIELDS``
 float16 (0.5 mm quantization on a 1 m character); ``bone_rigid`` and ``to_asset`` keep their dtype.
 
 Schema-level metadata (key ``b"datagen"``, one JSON object) in every file: schema version,
-manifest hash, project version, CGAL version, point dtype and the n/a/c sizes.
+manifest hash, project version, CGAL version, point dtype, the n/a/c sizes and ``target_surface``
+(the manifest's ``[geometry] target_surface``: "outer" or "all", where ``target_points`` were
+sampled; "all" for shards written before it was recorded).
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ FLOAT16_FIELDS = frozenset({
 
 POINT_DTYPES = ("float32", "float16")
 
+#: where ``target_points`` are sampled (manifest ``[geometry] target_surface``)
+TARGET_SURFACES = ("outer", "all")
+
 _ARROW_TYPES = {
     "str": pa.string(), "int32": pa.int32(), "int64": pa.int64(), "float16": pa.float16(),
     "float32": pa.float32(), "float64": pa.float64(),
@@ -67,17 +72,19 @@ class SchemaMeta:
     n_completion: int = constants.N_COMPLETION
     point_dtype: str = "float32"
     manifest_hash: str = ""
+    target_surface: str = "outer"
 
     def schema(self) -> pa.Schema:
         return arrow_schema(self.n_points, self.n_anchors, self.n_completion, self.point_dtype,
-                            manifest_hash=self.manifest_hash)
+                            manifest_hash=self.manifest_hash, target_surface=self.target_surface)
 
     @classmethod
     def from_schema(cls, schema: pa.Schema) -> "SchemaMeta":
         """Inverse of ``schema()`` (reads the ``b"datagen"`` metadata); ValueError when absent."""
         meta = schema_metadata(schema)
         return cls(int(meta["n_points"]), int(meta["n_anchors"]), int(meta["n_completion"]),
-                   str(meta["point_dtype"]), str(meta.get("manifest_hash", "")))
+                   str(meta["point_dtype"]), str(meta.get("manifest_hash", "")),
+                   str(meta.get("target_surface", "all")))
 
 
 def _sizes(n_points: int, n_anchors: int, n_completion: int) -> dict[str, int]:
@@ -105,10 +112,13 @@ def stored_dtype(name: str, point_dtype: str) -> str:
 
 def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.N_ANCHORS,
                  n_completion: int = constants.N_COMPLETION, point_dtype: str = "float32",
-                 manifest_hash: str = "") -> pa.Schema:
+                 manifest_hash: str = "", target_surface: str = "outer") -> pa.Schema:
     """The Arrow schema of a shard for pairs of ``n_points`` points, ``n_anchors`` anchors and
-    ``n_completion`` completion anchors; one field per ``FIELDS`` entry, in declaration order."""
+    ``n_completion`` completion anchors; one field per ``FIELDS`` entry, in declaration order.
+    ``target_surface`` ("outer" / "all") is recorded in the metadata."""
     sizes = _sizes(n_points, n_anchors, n_completion)
+    if target_surface not in TARGET_SURFACES:
+        raise ValueError(f"target_surface={target_surface!r}: expected one of {TARGET_SURFACES}")
     out = []
     for name, spec in FIELDS.items():
         dtype = stored_dtype(name, point_dtype)
@@ -129,6 +139,7 @@ def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.
         "schema_version": SCHEMA_VERSION, "manifest_hash": str(manifest_hash),
         "datagen_version": __version__, "cgal_version": cgal_version(), "point_dtype": point_dtype,
         "n_points": sizes["n"], "n_anchors": sizes["a"], "n_completion": sizes["c"],
+        "target_surface": target_surface,
     }
     return pa.schema(out, metadata={META_KEY: json.dumps(meta, sort_keys=True).encode()})
 
