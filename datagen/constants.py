@@ -28,3 +28,8 @@ OUTER_PROBE_EPS = 1e-3    # probe offset along the normal, fraction of the bbox 
 # procedural characters' armpits and fingers put 1-19 faces on hidden surface (seeds 0-15), none
 # at this offset; Xbot's hidden area is 30.8 % at either (fast winding number = exact there).
 OUTER_CONTACT_EPS = 1e-6
+# Barnes-Hut accuracy of the per-pose outer test (igl.FastWindingNumberBVH; libigl's default 2):
+# 4 us a query instead of 16 on Xbot; max |error| 0.11 (Xbot, Y_Bot), 0.19 (Soldier) against the
+# exact winding number on 8000 posed samples, where the test thresholds integers at 0.5.
+OUTER_FAST_ACCURACY = 1.0
+SAMPLE_OUTER_MAX_ROUNDS = 16   # outer.sample_outer gives up (ValueError) after this many rounds

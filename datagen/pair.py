@@ -7,9 +7,8 @@ Stages (paper sections 3.2, 3.4, 3.5; supplement A.2, B.1), each a pure function
    then centre and scale so source and target fit in ``[-extent, extent]^3``;
 3. alpha-wrap the posed source (``wrap.py``), unless ``wrap = false`` (the clean ablation);
 4. sample points + unit face normals on the wrapped source and on the clean target
-   (``geometry/sampling.py``); with ``target_surface = "outer"`` the target is sampled on the
-   faces not hidden inside other parts at the bind pose (``geometry/outer.py``, decided once
-   per character by ``Skinner.hidden_faces``);
+   (``geometry/sampling.py``); with ``target_surface = "outer"`` the target is sampled on its
+   outer surface (:func:`sample_target`);
 5. skin weights of each source point from its exact closest point on the posed clean source
    (``geometry/correspond.py``); ``source_bone`` = joint of largest blended weight;
 6. exact FPS anchors on the source points, start index from the source's seed (``geometry/fps.py``);
@@ -111,17 +110,6 @@ class Skinner:
             self._hidden = outer.hidden_faces(c.vertices, c.faces, outer.contact_eps(c.vertices))
         return self._hidden
 
-    def target_faces(self, surface: str) -> np.ndarray:
-        """The faces target points are sampled on: (f', 3) int, ``character.faces`` itself for
-        ``surface = "all"`` or when no face is hidden, else the faces not hidden (``"outer"``)."""
-        if surface not in ("outer", "all"):
-            raise ValueError(f"target_surface must be 'outer' or 'all', got {surface!r}")
-        faces = self.character.faces
-        if surface == "all":
-            return faces
-        hidden = self.hidden_faces()
-        return faces[~hidden] if hidden.any() else faces
-
 
 @dataclass(slots=True, eq=False)
 class Source:
@@ -212,12 +200,34 @@ def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng
     with timer("skin"):
         g_t = skinner.globals(pose)[0]
         verts_t = skinner.vertices(g_t[None])[0]
-    with timer("outer"):
-        faces_t = skinner.target_faces(params.target_surface)  # bind-pose decision, once per character
     with timer("sample"):
-        tpts, tnrm, _, _ = sampling.sample_surface(verts_t, faces_t, params.n_points, rng)
+        tpts, tnrm = sample_target(skinner, verts_t, params, rng)
     with timer("target"):
         return _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids)
+
+
+def sample_target(skinner: Skinner, vertices: np.ndarray, params: PairParams, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Stage 4 on the clean target: ``params.n_points`` area-uniform points and unit face normals
+    (n, 3) float64 on the posed mesh ``vertices`` (v, 3).
+
+    ``target_surface = "all"``, or a character with no hidden face at the bind pose (one closed
+    surface: the procedural ones): ``sampling.sample_surface`` on every face. Otherwise
+    (``"outer"``): drawn on the faces not hidden at the bind pose (``Skinner.hidden_faces``, once
+    per character), and a draw is kept only where the outer test of this pose says outer
+    (``outer.sample_outer``, probe ``outer.probe_eps``): parts slide into each other as the
+    character moves (Xbot's shells and plates hide 4-11 % of their bind-pose outer area in the
+    realdata poses), and surface in a crevice narrower than the probe under an overlapping part,
+    which the FPS continuation would otherwise pick as completion anchors, is dropped too.
+    """
+    c = skinner.character
+    if params.target_surface not in ("outer", "all"):
+        raise ValueError(f"target_surface must be 'outer' or 'all', got {params.target_surface!r}")
+    hidden = skinner.hidden_faces() if params.target_surface == "outer" else None
+    if hidden is None or not hidden.any():
+        pts, nrm, _, _ = sampling.sample_surface(vertices, c.faces, params.n_points, rng)
+        return pts, nrm
+    return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=c.faces[~hidden])
 
 
 def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairRecord:

@@ -9,8 +9,9 @@ surface** when the generalized winding number (Jacobson et al. 2013) just outsid
 robust on open, overlapping and self-intersecting meshes; libigl's ``fast_winding_number``
 (Barill et al. 2018) evaluates it, ``exact=True`` sums the solid angles of every triangle.
 
-Used by the training targets (hidden faces decided once per character at the bind pose), the
-audit (outer surface per pose) and the evaluation ground truth (outer samples per pose).
+Used by the training targets (hidden faces decided once per character at the bind pose, then
+the samples the pose hides dropped: :func:`sample_outer`), the audit (outer surface per pose,
+:class:`OuterTest`) and the evaluation ground truth (outer samples per pose).
 """
 
 from __future__ import annotations
@@ -111,3 +112,82 @@ def hidden_area_fraction(vertices: np.ndarray, faces: np.ndarray, hidden: np.nda
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)  # (f,)
     total = float(area.sum())
     return float(area[np.asarray(hidden, dtype=bool)].sum()) / total if total > 0 else 0.0
+
+
+class OuterTest:
+    """The outer test (as :func:`outer_mask`) against one mesh, its hierarchy built once
+    (``igl.FastWindingNumberBVH``, order 2) for many query sets, at Barnes-Hut ``accuracy``
+    (default ``constants.OUTER_FAST_ACCURACY``; libigl's ``fast_winding_number`` uses 2).
+
+    vertices : (v, 3) float, faces : (f, 3) int; eps : probe offset in mesh units (default
+    ``probe_eps(vertices)``).
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, eps: float | None = None,
+                 accuracy: float = constants.OUTER_FAST_ACCURACY):
+        import igl
+
+        v = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.eps = probe_eps(v) if eps is None else float(eps)
+        self.accuracy = float(accuracy)
+        self._bvh = igl.FastWindingNumberBVH()
+        self._bvh.init(v, np.ascontiguousarray(faces, dtype=np.int64), 2)
+
+    def __call__(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """points, normals : (n, 3) float (points on the mesh, unit normals) -> (n,) bool, True
+        where ``w(points + eps * normals) <= 0.5``."""
+        probes = np.asarray(points, dtype=np.float64) + self.eps * np.asarray(normals, dtype=np.float64)  # (n, 3)
+        if len(probes) == 0:
+            return np.zeros(0, dtype=bool)
+        w = self._bvh.winding_number(np.ascontiguousarray(probes), self.accuracy)  # (n,)
+        return np.asarray(w) <= 0.5
+
+
+def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator,
+                 sample_faces: np.ndarray | None = None, eps: float | None = None,
+                 accuracy: float = constants.OUTER_FAST_ACCURACY) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` area-uniform samples on the outer surface of the mesh (rejection sampling).
+
+    Samples are drawn area-uniformly on ``sample_faces`` (``sampling.sample_surface``) in rounds
+    and kept, in draw order, where :class:`OuterTest` of the whole mesh says outer: the first
+    ``n`` kept are area-uniform on the outer part of ``sample_faces``. A round draws what is
+    still missing divided by the fraction kept so far (0.9 before the first round, at least
+    1/16), plus 5 %.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float, faces : (f, 3) int: the whole mesh (what hides).
+    n : int >= 0; rng : np.random.Generator, the only randomness.
+    sample_faces : (s, 3) int, the faces to draw on (default ``faces``), e.g. those not hidden
+      at the bind pose.
+    eps, accuracy : see :class:`OuterTest`.
+
+    Returns
+    -------
+    points, normals : (n, 3) float64, unit face normals.
+
+    Raises
+    ------
+    ValueError when ``SAMPLE_OUTER_MAX_ROUNDS`` rounds keep fewer than ``n`` samples (nothing of
+    ``sample_faces`` is outer).
+    """
+    from .sampling import sample_surface
+
+    sample_faces = faces if sample_faces is None else sample_faces
+    test = OuterTest(vertices, faces, eps, accuracy)
+    pts, nrm = [np.zeros((0, 3))], [np.zeros((0, 3))]
+    drawn = kept = 0
+    for _ in range(constants.SAMPLE_OUTER_MAX_ROUNDS):
+        if kept >= n:
+            break
+        frac = kept / drawn if drawn else 0.9
+        m = int(np.ceil((n - kept) / max(frac, 1 / 16) * 1.05))
+        p, q, _, _ = sample_surface(vertices, sample_faces, m, rng)  # (m, 3) each
+        ok = test(p, q)
+        pts.append(p[ok])
+        nrm.append(q[ok])
+        drawn, kept = drawn + m, kept + int(ok.sum())
+    if kept < n:
+        raise ValueError(f"sample_outer: {kept} of {drawn} samples on outer surface after "
+                         f"{constants.SAMPLE_OUTER_MAX_ROUNDS} rounds, {n} wanted: the sampled faces are hidden")
+    return np.concatenate(pts)[:n], np.concatenate(nrm)[:n]
