@@ -185,8 +185,9 @@ def test_exposure_counts_only_uncovered_surface():
     top = box.vertices[:, 2].max()
     pts, _, _ = M.face_quadrature(box.vertices, box.faces, 0.05)
     anchors = pts[pts[:, 2] < top - 1e-9]  # every face but the top (z = 0.5) carries anchors
-    exposed, gap = M.exposed_area(box.vertices, box.faces, anchors, 0.1, 0.02)
+    exposed, exposed_all, gap = M.exposed_area(box.vertices, box.faces, anchors, 0.1, 0.02)
     assert 0.5 < exposed.sum() < 1.0  # the top's interior (1 m^2 minus a rim) and nothing else
+    np.testing.assert_array_equal(exposed, exposed_all)  # one closed box: all outer
     normal = M.face_areas(box.vertices, box.faces)
     on_top = np.abs(box.vertices[box.faces][:, :, 2] - top).max(axis=1) < 1e-9
     assert exposed[~on_top].sum() == 0 and gap == pytest.approx(0.5, abs=0.05)

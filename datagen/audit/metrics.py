@@ -27,6 +27,22 @@ wrap's distance to the clean surface crosses tau over large smooth regions; not 
 The same samples plus the mesh vertices give the directed Hausdorff distances (the max of
 exact distances over that sampling: a lower estimate within ``0.78 tau`` of the true value).
 
+Outer surface only
+------------------
+Real characters are overlapping closed parts: surface inside another part (joint shells, eyes,
+teeth: hidden, ``geometry/outer.py``) lies farther than tau from any wrap by construction and
+no AI-made mesh has it. With ``outer=True`` (the caller's choice: a character with hidden faces
+at the bind pose, ``pair.Skinner.hidden_faces``, as the training targets decide) the fused and
+exposed areas, their fractions and the clean-to-wrap and target-to-anchor maxima count outer
+surface only: the outer test of the posed mesh (``outer.OuterTest``, probe ``outer.probe_eps``)
+runs on the points farther than the threshold (the only ones whose status changes a figure) and
+drops the hidden ones. The fractions divide by the area less that hidden far surface (hidden
+surface within tau of the wrap, thin layers under the skin, is not probed and stays in the
+denominator). ``fused_all_*`` and ``exposed_all_*`` keep the all-surface figures. The bridges,
+their area and the fused bone pairs are outer by construction: the wrap lies outside every part,
+and the closest clean point of a point outside every part is never inside one (the segment to
+it would cross that part's surface first).
+
 Fused bone pairs
 ----------------
 Bridge samples (wrap samples farther than tau from the clean source) are mapped to the
@@ -53,7 +69,7 @@ carried anchors can cover. The same threshold counts far completion anchors.
 Self-contact score (stress-test selection)
 -----------------------------------------
 ``score = fused_frac + bridged_frac + PAIR_WEIGHT * n_fused_pairs``: fused area / clean area
-plus bridged area / wrap area, plus 0.01 per fused non-adjacent bone pair (one pair weighs
+(outer surface, see above) plus bridged area / wrap area, plus 0.01 per fused non-adjacent bone pair (one pair weighs
 like 1 % of the surface being swallowed), see :func:`self_contact_score`.
 """
 
@@ -66,6 +82,8 @@ import numpy as np
 
 from ..geometry.correspond import MeshQuery, dominant_joint
 from ..geometry.manifold import to_manifold
+from ..geometry.outer import OuterTest
+from ..geometry.sampling import face_areas_normals, vertex_normals
 
 # --- audit constants (module-local, documented above) --------------------------------------
 AUDIT_TAU_OFFSETS = 5          # tau = this x the wrap offset (0.5 % of the bbox diagonal)
@@ -78,7 +96,7 @@ PAIR_WEIGHT = 0.01             # self-contact score per fused bone pair
 __all__ = [
     "AUDIT_TAU_OFFSETS", "bbox_diagonal", "audit_tau", "face_areas", "face_quadrature", "far_area",
     "signed_volume", "wrap_validity", "bone_adjacency", "face_components", "fused_bone_pairs",
-    "format_pairs", "exposure_threshold", "covering_radius", "exposed_area", "self_contact_score",
+    "format_pairs", "exposure_threshold", "covering_radius", "far_outer", "exposed_area", "self_contact_score",
     "SourceAudit", "TargetAudit", "audit_source", "audit_target",
 ]
 
@@ -301,6 +319,23 @@ def format_pairs(pairs: list[tuple[int, int, float]], joint_names: list[str], to
     return "; ".join(f"{joint_names[a]}-{joint_names[b]}: {s * to_cm2:.0f} cm^2" for a, b, s in pairs)
 
 
+# ------------------------------------------------------------------------------ outer surface
+def far_outer(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray,
+              far: np.ndarray) -> np.ndarray:
+    """Which points count for an outer-surface figure: all but the far ones on hidden surface.
+
+    vertices : (v, 3) float, faces : (f, 3) int: the posed mesh the points lie on.
+    points, normals : (q, 3) float, points on it and their unit normals; far : (q,) bool, the
+    points beyond the figure's threshold: only those are probed (``outer.OuterTest``).
+    Returns (q,) bool.
+    """
+    keep = np.ones(len(points), dtype=bool)
+    idx = np.flatnonzero(far)
+    if len(idx):
+        keep[idx] = OuterTest(vertices, faces)(np.asarray(points)[idx], np.asarray(normals)[idx])
+    return keep
+
+
 # ----------------------------------------------------------------------------- target exposure
 def covering_radius(points: np.ndarray, anchors: np.ndarray) -> float:
     """Largest distance of a point to its nearest anchor. points (n, 3), anchors (a, 3) float."""
@@ -316,18 +351,25 @@ def exposure_threshold(tau: float, r_cov: float) -> float:
 
 
 def exposed_area(target_vertices: np.ndarray, faces: np.ndarray, anchors: np.ndarray,
-                 threshold: float, spacing: float) -> tuple[np.ndarray, float]:
+                 threshold: float, spacing: float, outer: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
     """Per-face area of the clean target farther than ``threshold`` from every anchor.
 
     target_vertices : (v, 3) float; faces : (f, 3) int; anchors : (a, 3) float, the target
-    anchors in the same (asset) frame; spacing : quadrature spacing (tau).
-    Returns (exposed (f,) float64 area per face, max distance of the target surface to the anchors).
+    anchors in the same (asset) frame; spacing : quadrature spacing (tau); outer : count outer
+    surface only (module docstring).
+    Returns (exposed (f,) float64 area per face, on outer surface when ``outer``; the same on
+    all surface; max distance of the counted target surface to the anchors).
     """
     from scipy.spatial import cKDTree
 
     pts, fid, w = face_quadrature(target_vertices, faces, spacing)
     d, _ = cKDTree(np.asarray(anchors, dtype=np.float64)).query(pts)  # (q,)
-    return far_area(d, fid, w, len(faces), threshold), float(d.max())
+    far = d > threshold
+    counted = (far_outer(target_vertices, faces, pts, face_areas_normals(target_vertices, faces)[1][fid], far)
+               if outer else np.ones(len(d), dtype=bool))
+    exposed_all = far_area(d, fid, w, len(faces), threshold)
+    exposed = far_area(np.where(counted, d, 0.0), fid, w, len(faces), threshold) if outer else exposed_all
+    return exposed, exposed_all, float(d[counted].max()) if counted.any() else 0.0
 
 
 def self_contact_score(fused_frac: float, bridged_frac: float, n_pairs: int) -> float:
@@ -341,7 +383,8 @@ class SourceAudit:
     """The audit of one posed source.
 
     metrics : flat dict (name -> bool/int/float/str) for a table row; units in the names.
-    clean_far : (f,) float64 fraction of each clean face farther than tau from the wrap (fused).
+    clean_far : (f,) float64 fraction of each clean face farther than tau from the wrap (fused;
+      outer surface only when the audit counts outer surface).
     wrap_far : (fw,) float64 fraction of each wrap face farther than tau from the clean source.
     pairs : [(joint a, joint b, bridged area in asset units^2)].
     """
@@ -355,7 +398,7 @@ class SourceAudit:
 def audit_source(clean_vertices: np.ndarray, faces: np.ndarray, wrap_vertices: np.ndarray,
                  wrap_faces: np.ndarray, skin_joints: np.ndarray, skin_weights: np.ndarray,
                  parents: np.ndarray, joint_names: list[str], tau: float,
-                 unit_meters: float = 1.0) -> SourceAudit:
+                 unit_meters: float = 1.0, outer: bool = True) -> SourceAudit:
     """Every source-side metric of one posed source and its wrap.
 
     Parameters
@@ -366,6 +409,8 @@ def audit_source(clean_vertices: np.ndarray, faces: np.ndarray, wrap_vertices: n
     parents : (k,) int; joint_names : k names.
     tau : defect threshold, asset units (:func:`audit_tau`).
     unit_meters : meters per asset unit (areas reported in cm^2, lengths in cm, volumes in l).
+    outer : count outer surface only (module docstring); False for a character with no hidden
+      face at the bind pose, whose surface is all outer.
     """
     t0 = time.perf_counter()
     if not tau > 0:
@@ -380,12 +425,18 @@ def audit_source(clean_vertices: np.ndarray, faces: np.ndarray, wrap_vertices: n
     # clean -> wrap: swallowed (fused) surface
     cq, cf, cw = face_quadrature(cv, f, h)                          # (qc, 3), (qc,), (qc,)
     _, _, _, d_c = MeshQuery(wv, wf).closest(np.concatenate([cq, cv]))  # samples, then vertices
-    fused = far_area(d_c[: len(cq)], cf, cw, len(f), tau)           # (f,)
+    fused_all = far_area(d_c[: len(cq)], cf, cw, len(f), tau)       # (f,)
+    if outer:
+        normals = np.concatenate([face_areas_normals(cv, f)[1][cf], vertex_normals(cv, f)])
+        counted = far_outer(cv, f, np.concatenate([cq, cv]), normals, d_c > tau)  # (qc + v,)
+        fused = far_area(np.where(counted[: len(cq)], d_c[: len(cq)], 0.0), cf, cw, len(f), tau)
+    else:
+        counted, fused = np.ones(len(d_c), dtype=bool), fused_all
     # wrap -> clean: bridges and webs
     wq, wfid, ww = face_quadrature(wv, wf, h)
     _, c_face, c_bary, d_w = MeshQuery(cv, f).closest(np.concatenate([wq, wv]))
     bridged = far_area(d_w[: len(wq)], wfid, ww, len(wf), tau)      # (fw,)
-    h_cw, h_wc = float(d_c.max()), float(d_w.max())
+    h_cw, h_wc = float(d_c[counted].max()), float(d_w.max())
 
     clean_area, wrap_area = face_areas(cv, f), face_areas(wv, wf)
     far = np.flatnonzero(d_w[: len(wq)] > tau)                      # bridge samples
@@ -395,7 +446,7 @@ def audit_source(clean_vertices: np.ndarray, faces: np.ndarray, wrap_vertices: n
                              min_area=MIN_PAIR_AREA_FRAC * clean_area.sum())
     valid = wrap_validity(wv, wf)
     clean_vol = signed_volume(cv, f)
-    fused_frac = float(fused.sum() / max(clean_area.sum(), 1e-300))
+    fused_frac = float(fused.sum() / max(clean_area.sum() - (fused_all.sum() - fused.sum()), 1e-300))
     bridged_frac = float(bridged.sum() / max(wrap_area.sum(), 1e-300))
     metrics = {
         "tau_cm": tau * cm,
@@ -405,7 +456,9 @@ def audit_source(clean_vertices: np.ndarray, faces: np.ndarray, wrap_vertices: n
         "clean_volume_l": clean_vol * litre, "wrap_volume_l": valid["volume"] * litre,
         "volume_ratio": valid["volume"] / clean_vol if clean_vol else float("nan"),
         "clean_area_cm2": float(clean_area.sum() * cm2), "wrap_area_cm2": float(wrap_area.sum() * cm2),
+        "outer_only": bool(outer),
         "fused_area_cm2": float(fused.sum() * cm2), "fused_frac": fused_frac,
+        "fused_all_area_cm2": float(fused_all.sum() * cm2),
         "bridged_area_cm2": float(bridged.sum() * cm2), "bridged_frac": bridged_frac,
         "hausdorff_clean_to_wrap_cm": h_cw * cm,
         "hausdorff_wrap_to_clean_cm": h_wc * cm,
@@ -422,7 +475,8 @@ def audit_source(clean_vertices: np.ndarray, faces: np.ndarray, wrap_vertices: n
 # --------------------------------------------------------------------------------- one target
 @dataclass(slots=True, eq=False)
 class TargetAudit:
-    """metrics : flat dict; exposed : (f,) float64 fraction of each clean target face exposed."""
+    """metrics : flat dict; exposed : (f,) float64 fraction of each clean target face exposed (outer
+    surface only when the audit counts outer surface)."""
 
     metrics: dict
     exposed: np.ndarray
@@ -430,7 +484,7 @@ class TargetAudit:
 
 def audit_target(target_vertices: np.ndarray, faces: np.ndarray, target_anchors: np.ndarray,
                  completion_dist: np.ndarray, tau: float, r_cov: float,
-                 unit_meters: float = 1.0) -> TargetAudit:
+                 unit_meters: float = 1.0, outer: bool = True) -> TargetAudit:
     """Target-side metrics of one pair, in asset units.
 
     Parameters
@@ -440,18 +494,21 @@ def audit_target(target_vertices: np.ndarray, faces: np.ndarray, target_anchors:
     completion_dist : (c,) float, the completion anchors' distances, asset units.
     tau : the source's defect threshold; r_cov : the anchors' covering radius on the source
       samples (:func:`covering_radius`), asset units.
+    outer : count outer surface only (as in :func:`audit_source`).
     """
     t0 = time.perf_counter()
     cm, cm2 = 100.0 * unit_meters, (100.0 * unit_meters) ** 2
     thr = exposure_threshold(tau, r_cov)
-    exposed, dmax = exposed_area(target_vertices, faces, target_anchors, thr, tau)
+    exposed, exposed_all, dmax = exposed_area(target_vertices, faces, target_anchors, thr, tau, outer)
     area = face_areas(target_vertices, faces)
+    outer_area = area.sum() - (exposed_all.sum() - exposed.sum())  # less the hidden exposed surface
     cd = np.asarray(completion_dist, dtype=np.float64)
     metrics = {
         "anchor_cover_cm": r_cov * cm, "exposure_threshold_cm": thr * cm,
         "target_area_cm2": float(area.sum() * cm2),
         "exposed_area_cm2": float(exposed.sum() * cm2),
-        "exposed_frac": float(exposed.sum() / max(area.sum(), 1e-300)),
+        "exposed_frac": float(exposed.sum() / max(outer_area, 1e-300)),
+        "exposed_all_area_cm2": float(exposed_all.sum() * cm2),
         "target_anchor_gap_cm": dmax * cm,
         "n_completion_far": int(np.count_nonzero(cd > thr)),
         "n_completion_far_tau": int(np.count_nonzero(cd > tau)),

@@ -19,7 +19,10 @@ Outputs (``--out DIR``)
 -----------------------
 * ``audit.parquet``: **one row per pair**; the source-level metrics (``metrics.SourceAudit``)
   are repeated on each of the source's pairs, then the target-level ones
-  (``metrics.TargetAudit``). Units are in the column names (cm, cm^2, litres, seconds).
+  (``metrics.TargetAudit``). Units are in the column names (cm, cm^2, litres, seconds). For a
+  character with hidden faces at the bind pose (``pair.Skinner.hidden_faces``) the fused and
+  exposed figures count outer surface only (``outer_only``; ``fused_all_area_cm2`` and
+  ``exposed_all_area_cm2`` include the hidden surface), see ``metrics``.
 * ``report.html``: one offline file: summary numbers, a colour legend, interactive 3D views
   of the worst ``N_WORST`` sources (plotly, its JavaScript embedded once), histograms (PNG)
   and a sortable pair table with PNG thumbnails (data URIs).
@@ -56,11 +59,12 @@ BUILD_JSON = "build.json"
 
 COLOURS = {  # legend: part -> (colour, meaning)
     "clean": ("#b8b8b8", "clean posed source"),
-    "fused": ("#d62728", "fused: clean surface farther than tau from the wrap"),
+    "fused": ("#d62728", "fused: clean outer surface farther than tau from the wrap"),
     "wrap": ("#6baed6", "alpha wrap (translucent)"),
     "bridge": ("#08306b", "bridge / web: wrap farther than tau from the clean source"),
     "target": ("#c7c7c7", "clean target"),
-    "exposed": ("#ff7f0e", "newly exposed: target farther than tau + anchor spacing from all target anchors"),
+    "exposed": ("#ff7f0e", "newly exposed: outer target surface farther than tau + anchor spacing from all "
+                           "target anchors"),
 }
 
 
@@ -161,8 +165,9 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
                 notes.append(f"source {spec.source_id}: {type(e).__name__}: {e}")
                 continue
             tau = M.audit_tau(verts, params.offset)
+            outer = bool(sk.hidden_faces().any())  # hidden parts at the bind pose, as the targets decide
             sa = M.audit_source(verts, c.faces, wv, wf, c.skin_joints, c.skin_weights, c.parents,
-                                c.joint_names, tau, c.unit_meters)
+                                c.joint_names, tau, c.unit_meters, outer)
             base = {"source_id": spec.source_id, "split": spec.split, "character": spec.character,
                     "source_motion": spec.source.motion, "source_frame": int(spec.source.frame),
                     "wrap_seconds": float(wsec), **sa.metrics}
@@ -189,7 +194,7 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
                     anchors = apply(np.asarray(got["to_asset"], np.float64),
                                     np.asarray(got["target_anchors"], np.float64))
                     dist = np.asarray(got["completion_dist"], np.float64) * _scale_of(got["to_asset"])
-                    ta = M.audit_target(tverts, c.faces, anchors, dist, tau, r_cov, c.unit_meters)
+                    ta = M.audit_target(tverts, c.faces, anchors, dist, tau, r_cov, c.unit_meters, outer)
                     row.update(ta.metrics)
                     if thumbnails:
                         thumbs["t:" + p.pair_id] = _png_data_uri(render_thumbnail(
@@ -374,8 +379,10 @@ document.querySelectorAll('table.sortable th').forEach(function(th, col){
 
 TABLE_COLUMNS = [  # key, header
     ("pair_id", "pair"), ("self_contact_score", "score"), ("fused_area_cm2", "fused cm²"),
+    ("fused_all_area_cm2", "fused all cm²"),
     ("bridged_area_cm2", "bridged cm²"), ("n_fused_pairs", "fused pairs"), ("fused_pairs", "fused bone pairs"),
-    ("exposed_area_cm2", "exposed cm²"), ("n_completion_far", "far completion"),
+    ("exposed_area_cm2", "exposed cm²"), ("exposed_all_area_cm2", "exposed all cm²"),
+    ("n_completion_far", "far completion"),
     ("hausdorff_wrap_to_clean_cm", "H wrap→clean cm"), ("hausdorff_clean_to_wrap_cm", "H clean→wrap cm"),
     ("wrap_watertight", "watertight"), ("wrap_genus", "genus"), ("wrap_components", "comps"),
     ("volume_ratio", "vol wrap/clean"), ("wrap_faces", "wrap faces"), ("wrap_seconds", "wrap s"),
@@ -405,6 +412,8 @@ def _summary(rows: list[dict], notes: list[str]) -> list[tuple[str, str]]:
     out = [("sources", str(len(src))), ("pairs", str(len(rows))),
            ("tau", f"{col('tau_cm').min():.2f}–{col('tau_cm').max():.2f} cm"),
            ("fused area median / max", f"{np.median(col('fused_area_cm2')):.0f} / {col('fused_area_cm2').max():.0f} cm²"),
+           ("fused area, all surface (hidden included), median / max",
+            f"{np.median(col('fused_all_area_cm2')):.0f} / {col('fused_all_area_cm2').max():.0f} cm²"),
            ("bridged area median / max", f"{np.median(col('bridged_area_cm2')):.0f} / {col('bridged_area_cm2').max():.0f} cm²"),
            ("sources with fused bone pairs", f"{int((col('n_fused_pairs') > 0).sum())}"),
            ("wraps not watertight / not manifold",
@@ -431,7 +440,9 @@ def render_html(rows: list[dict], views: list[View], notes: list[str], title: st
                  + "</div>")
     parts.append("<p class='legend'>Colours:" + "".join(
         f"<span style='background:{c}'></span>{html.escape(t)}" for c, t in COLOURS.values())
-        + ". Areas in cm², distances in cm (converted with the character's unit); tau = 5 × wrap offset."
+        + ". Areas in cm², distances in cm (converted with the character's unit); tau = 5 × wrap offset; "
+        "fused and exposed count outer surface only (surface inside another part is hidden), "
+        "the 'all' columns include it."
         "</p>")
     for n in notes:
         parts.append(f"<p class='note'>{html.escape(n)}</p>")
