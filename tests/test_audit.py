@@ -259,6 +259,9 @@ def test_audit_parquet_has_one_row_per_pair(tiny):
     for r in t:
         assert r["split"] == "test" and r["source_motion"] == "crouch" and r["source_frame"] == 25
         assert r["fused_area_cm2"] > 0 and r["wrap_watertight"]
+        # a procedural character hides nothing at the bind pose: every surface counts, as before
+        assert not r["outer_only"] and r["fused_all_area_cm2"] == r["fused_area_cm2"]
+        assert r["exposed_all_area_cm2"] == r["exposed_area_cm2"]
         assert 0 <= r["exposed_frac"] <= 1 and 0 <= r["n_completion_far"] <= r["n_completion_far_tau"] <= 64
         assert r["self_contact_score"] == pytest.approx(
             M.self_contact_score(r["fused_frac"], r["bridged_frac"], r["n_fused_pairs"]))
