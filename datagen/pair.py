@@ -104,10 +104,9 @@ class Skinner:
 
     def hidden_faces(self) -> np.ndarray:
         """(f,) bool: the character's faces on hidden inner surface at the bind pose
-        (``outer.hidden_faces`` probing at ``outer.contact_eps``), computed on first use and kept."""
+        (``outer.bind_hidden_faces``), computed on first use and kept."""
         if self._hidden is None:
-            c = self.character
-            self._hidden = outer.hidden_faces(c.vertices, c.faces, outer.contact_eps(c.vertices))
+            self._hidden = outer.bind_hidden_faces(self.character.vertices, self.character.faces)
         return self._hidden
 
 

@@ -297,3 +297,14 @@ def test_xbot_realdata_pair_targets_on_outer_surface():
     sub = np.random.default_rng(0).choice(len(pts), 300, replace=False)
     assert outer.outer_mask(v, f, pts[sub], nrm[sub], exact=True).mean() > 0.99
     assert outer.outer_mask(v, f, anchors[:100], a_nrm[:100], exact=True).mean() > 0.99
+
+
+def test_inspect_reports_the_hidden_surface(capsys):
+    from argparse import Namespace
+
+    from datagen.assets.inspect import cmd_inspect, describe_character
+
+    d = describe_character(str(realdata_file("Xbot.glb")))
+    assert 0.29 < d["hidden_area_frac"] < 0.33 and d["hidden_faces"] > 16000  # issue 16: 31 %, 40.7 % of faces
+    cmd_inspect(Namespace(path=str(realdata_file("CesiumMan.glb")), json=False))
+    assert "hidden surface: 0.0% of the area (0 of 4672 faces" in capsys.readouterr().out

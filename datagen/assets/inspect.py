@@ -1,7 +1,8 @@
 """``datagen inspect PATH [--json]``: describe a character or motion file.
 
 Characters (.glb, .gltf, .fbx): vertex / face / joint counts, naming convention, weight
-statistics, bind vs scene-graph rest difference, units. Motions (.bvh): joints (End Sites
+statistics, bind vs scene-graph rest difference, units, hidden surface (faces inside other parts
+at the bind pose, ``geometry.outer.bind_hidden_faces``: what the training targets leave out). Motions (.bvh): joints (End Sites
 excluded), frames, frame time, rotation orders. ``--json`` prints exactly one JSON object with
 ``kind`` = "character" or "motion". A bad file raises an ``AssetError`` (the CLI prints one line).
 """
@@ -21,8 +22,11 @@ from .loader import CHARACTER_EXTENSIONS, load_character
 
 def describe_character(path: str) -> dict:
     """Summary dict of a character file (what ``inspect --json`` prints)."""
+    from ..geometry.outer import bind_hidden_faces, hidden_area_fraction
+
     c = load_character(path)
     sums = c.skin_weights.sum(axis=1)  # (v,)
+    hidden = bind_hidden_faces(c.vertices, c.faces) if len(c.faces) else np.zeros(0, dtype=bool)
     used = np.unique(c.skin_joints[c.skin_weights > 0])
     return {
         "kind": "character",
@@ -43,6 +47,8 @@ def describe_character(path: str) -> dict:
         "bbox_max": c.vertices.max(axis=0).tolist(),
         "unit_meters": float(c.unit_meters),
         "up_axis": c.up_axis,
+        "hidden_faces": int(hidden.sum()),
+        "hidden_area_frac": hidden_area_fraction(c.vertices, c.faces, hidden) if len(c.faces) else 0.0,
         "report": c.report,
     }
 
@@ -106,6 +112,8 @@ def _text(d: dict) -> str:
         f"  bind vs scene-graph rest: {d['bind_vs_scene_rest']:.3g} (0 = the rest is the bind pose)",
         f"  units: {d['unit_meters']:g} m per unit, up {d['up_axis']}, bbox {np.round(d['bbox_min'], 4).tolist()} .. "
         f"{np.round(d['bbox_max'], 4).tolist()}",
+        f"  hidden surface: {d['hidden_area_frac']:.1%} of the area ({d['hidden_faces']} of {d['faces']} faces "
+        f"inside other parts at the bind pose; left out of the training targets)",
     ]
     return "\n".join(lines)
 

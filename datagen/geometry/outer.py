@@ -106,6 +106,14 @@ def hidden_faces(vertices: np.ndarray, faces: np.ndarray, eps: float | None = No
     return hidden
 
 
+def bind_hidden_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Faces of a character at its bind pose inside other parts: :func:`hidden_faces` probing at
+    :func:`contact_eps`, so surface that only touches another part stays outer (the training
+    targets' decision, ``pair.Skinner.hidden_faces``; ``datagen inspect`` reports its area).
+    vertices : (v, 3) float, faces : (f, 3) int -> (f,) bool."""
+    return hidden_faces(vertices, faces, contact_eps(vertices))
+
+
 def hidden_area_fraction(vertices: np.ndarray, faces: np.ndarray, hidden: np.ndarray) -> float:
     """Fraction of the surface area on hidden faces. vertices (v, 3), faces (f, 3), hidden (f,) bool."""
     tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
