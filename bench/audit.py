@@ -5,7 +5,10 @@ For each character (a procedural one, and ../shared/realdata Xbot.glb via
 "arms forward and crossed" pose: the alpha-wrap seconds (paper parameters), the source audit
 seconds (``metrics.audit_source``: validity, fused/bridged areas, bone pairs, Hausdorff), and
 the target audit seconds of one pair (``metrics.audit_target`` against 4096 anchors; anchor
-covering radius included). Median of ``REPEAT`` runs each.
+covering radius included). Median of ``REPEAT`` runs each. A character with hidden faces at the
+bind pose (Xbot) is audited on its outer surface (issue 16: the outer test of the posed mesh on
+the far points, included in the audit seconds), as ``datagen audit`` does; "fused all" is the
+all-surface figure.
 
 Usage: ``python bench/audit.py``
 """
@@ -57,13 +60,14 @@ def _forward_pose(c):
 def bench_character(label, c):
     rows = []
     sk = Skinner(c, "lbs")
+    outer = bool(sk.hidden_faces().any())  # as datagen audit decides
     for pname, pose in (("rest", identity_pose(c.n_joints)), ("forearms in", _forward_pose(c))):
         v = sk.vertices(sk.globals(pose))[0]
         t_wrap, w = _median_seconds(lambda: wrap_mesh(v, c.faces))
         tau = M.audit_tau(v, 0.001)
         t_src, a = _median_seconds(lambda: M.audit_source(v, c.faces, w.vertices, w.faces, c.skin_joints,
                                                           c.skin_weights, c.parents, c.joint_names, tau,
-                                                          c.unit_meters))
+                                                          c.unit_meters, outer))
         rng = np.random.default_rng(0)
         pts, _, _, _ = sampling.sample_surface(w.vertices, w.faces, 32768, rng)
         anchors = pts[fps.farthest_point_sampling(pts, 4096, 0)]
@@ -71,13 +75,15 @@ def bench_character(label, c):
 
         def target():
             r_cov = M.covering_radius(pts, anchors)
-            return M.audit_target(v, c.faces, anchors, dist, tau, r_cov, c.unit_meters)
+            return M.audit_target(v, c.faces, anchors, dist, tau, r_cov, c.unit_meters, outer)
 
         t_tgt, ta = _median_seconds(target)
         m = a.metrics
         rows.append(f"| {label} | {pname} | {len(c.faces)} | {len(w.faces)} | {t_wrap:.3f} | {t_src:.3f} | "
-                    f"{t_src / t_wrap:.2f} | {t_tgt:.3f} | {t_tgt / t_wrap:.2f} | {m['fused_area_cm2']:.0f} | "
-                    f"{m['bridged_area_cm2']:.0f} | {m['n_fused_pairs']} |")
+                    f"{t_src / t_wrap:.2f} | {t_tgt:.3f} | {t_tgt / t_wrap:.2f} | {'yes' if outer else 'no'} | "
+                    f"{m['fused_area_cm2']:.0f} | {m['fused_all_area_cm2']:.0f} | "
+                    f"{m['bridged_area_cm2']:.0f} | {m['n_fused_pairs']} | {ta.metrics['exposed_area_cm2']:.0f} | "
+                    f"{ta.metrics['exposed_all_area_cm2']:.0f} |")
         print(rows[-1], flush=True)
     return rows
 
@@ -91,14 +97,16 @@ def main() -> int:
 
         rows += bench_character("Xbot.glb", load_character(XBOT))
     else:
-        rows.append("| Xbot.glb | (absent: ../shared/realdata not here) | | | | | | | | | | |")
+        rows.append("| Xbot.glb | (absent: ../shared/realdata not here) | | | | | | | | | | | | | | |")
     table = "\n".join([
         "Alpha wrap (alpha 0.02, offset 0.001 relative) vs the audit of its source and of one target "
-        f"(median of {REPEAT}; tau = 5 x offset).",
+        f"(median of {REPEAT}; tau = 5 x offset). Outer only: the character has hidden faces at the bind pose, "
+        "its fused and exposed areas count outer surface (the 'all' columns include the hidden surface).",
         "",
         "| character | pose | clean faces | wrap faces | wrap s | source audit s | source / wrap | "
-        "target audit s | target / wrap | fused cm² | bridged cm² | fused pairs |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "target audit s | target / wrap | outer only | fused cm² | fused all cm² | bridged cm² | fused pairs | "
+        "exposed cm² | exposed all cm² |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|",
         *rows])
     write_section("audit", table, "python bench/audit.py")
     return 0

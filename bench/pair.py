@@ -16,6 +16,13 @@ posed clean source vs ``trimesh.proximity.closest_point`` (with its error rate a
 distances, and ours checked by brute force over all faces on a subset); FPS 4096 of the wrap
 samples vs ``fpsample.bucket_fps_kdline_sampling`` (h=7).
 
+Hidden inner surface (issue 16): per character, the bind-pose hidden-face decision (once per
+character per shard), ``make_pair`` CPU seconds with ``target_surface = "all"`` and ``"outer"``
+timed alternately on the same source and targets (the added cost per pair), and the share of
+target points and completion anchors on hidden surface by the per-pose outer test
+(``outer.outer_mask``, libigl's default accuracy) in either mode; the same shares on the Xbot pairs
+of ``manifests/realdata.toml``.
+
 The script re-executes itself pinned to one core with one BLAS/OpenMP thread (the variables
 must be set before numpy is imported). Usage: ``python bench/pair.py [--quick]`` (``--quick``:
 trimesh's closest point on 4096 of the queries, time scaled to all of them).
@@ -40,6 +47,7 @@ def _reexec_pinned(argv: list[str]) -> int:
 if __name__ == "__main__" and os.environ.get(PIN_ENV) != "1":
     sys.exit(_reexec_pinned(sys.argv[1:]))
 
+import dataclasses  # noqa: E402
 import resource  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -59,10 +67,12 @@ from datagen.assets.loader import load_character  # noqa: E402
 from datagen.assets.motion import Pose  # noqa: E402
 from datagen.assets.procedural import generate_character  # noqa: E402
 from datagen.assets.retarget import retarget  # noqa: E402
+from datagen.geometry import outer  # noqa: E402
 from datagen.geometry.correspond import MeshQuery  # noqa: E402
 from datagen.geometry.fps import KDLINE_HEIGHT, farthest_point_sampling  # noqa: E402
-from datagen.geometry.sampling import sample_surface  # noqa: E402
+from datagen.geometry.sampling import face_areas_normals, sample_surface  # noqa: E402
 from datagen.geometry.transforms import axis_angle_to_quat, quat_mul  # noqa: E402
+from datagen.geometry.transforms import apply  # noqa: E402
 from datagen.pair import PairParams, Skinner, StageTimer, make_pair, make_source  # noqa: E402
 from datagen.poses import identity_pose  # noqa: E402
 from datagen.shards.schema import SchemaMeta  # noqa: E402
@@ -246,6 +256,85 @@ def peer_rows(label, c, src, params, quick) -> list[str]:
     return rows
 
 
+def hidden_shares(skinner: Skinner, vertices: np.ndarray, rec) -> tuple[float, float]:
+    """Shares of ``rec``'s target points and completion anchors on hidden surface of the posed
+    clean target ``vertices`` (v, 3): ``outer.outer_mask`` (probe ``outer.probe_eps``)."""
+    f = skinner.character.faces
+    pts = apply(rec.to_asset, rec.target_points[:, :3].astype(np.float64))  # (n, 3) asset frame
+    rot = rec.to_asset[:3, :3] / np.cbrt(np.linalg.det(rec.to_asset[:3, :3]))
+    nrm = rec.target_points[:, 3:].astype(np.float64) @ rot.T
+    anchors = apply(rec.to_asset, rec.completion_anchors.astype(np.float64))  # (c, 3)
+    a_nrm = face_areas_normals(vertices, f)[1][MeshQuery(vertices, f).closest(anchors)[1]]
+    return (1.0 - float(outer.outer_mask(vertices, f, pts, nrm).mean()),
+            1.0 - float(outer.outer_mask(vertices, f, anchors, a_nrm).mean()))
+
+
+def outer_row(label, c, poses, params) -> str:
+    """Markdown row of the hidden-surface table: bind-pose decision, make_pair CPU seconds
+    "all" vs "outer" (alternately, best of REPS per target), hidden shares in both modes."""
+    t_bind = min(best_cpu(lambda: outer.bind_hidden_faces(c.vertices, c.faces)) for _ in range(REPS))
+    skinner = Skinner(c, params.skinning)
+    frac = outer.hidden_area_fraction(c.vertices, c.faces, skinner.hidden_faces())
+    src = make_source(skinner, one_pose(poses, 0), params, np.random.default_rng(SEED))
+    modes = {m: dataclasses.replace(params, target_surface=m) for m in ("all", "outer")}
+    cpu = {m: 0.0 for m in modes}
+    shares = {m: np.zeros(2) for m in modes}
+    for i in range(1, 1 + N_TARGETS):
+        pose = one_pose(poses, i)
+        verts = skinner.vertices(skinner.globals(pose))[0]
+        ids = {"pair_id": f"bench-{i}", "split": "train", "character": c.name, "source_motion": "bench",
+               "source_frame": 0, "target_motion": "bench", "target_frame": i}
+        best, recs = {m: float("inf") for m in modes}, {}
+        for _ in range(REPS):
+            for m, p in modes.items():
+                t, recs[m] = best_cpu(lambda: make_pair(skinner, src, pose, p, np.random.default_rng(i), ids), out=True)
+                best[m] = min(best[m], t)
+        for m in modes:
+            cpu[m] += best[m] / N_TARGETS
+            shares[m] += np.array(hidden_shares(skinner, verts, recs[m])) / N_TARGETS
+    return (f"| {label} | {t_bind:.3f} s ({frac:.1%} of the area) | {cpu['all'] * 1e3:.1f} | {cpu['outer'] * 1e3:.1f} | "
+            f"{(cpu['outer'] - cpu['all']) * 1e3:+.1f} | {shares['all'][0]:.2%} → {shares['outer'][0]:.2%} | "
+            f"{shares['all'][1]:.2%} → {shares['outer'][1]:.2%} |")
+
+
+def best_cpu(fn, out: bool = False):
+    """CPU seconds of one call of ``fn`` (and its result when ``out``)."""
+    t = time.process_time()
+    res = fn()
+    t = time.process_time() - t
+    return (t, res) if out else t
+
+
+def realdata_rows(params) -> list[str]:
+    """Hidden shares of the Xbot pairs of manifests/realdata.toml in both modes (as a build makes them)."""
+    from datagen.inputs import ShardInputs, pair_rng, source_rng
+    from datagen.manifest import load_manifest, make_plan
+
+    plan = make_plan(load_manifest(Path(__file__).resolve().parents[1] / "manifests" / "realdata.toml"))
+    m = plan.manifest
+    rows = []
+    for shard in plan.shards:
+        inputs = ShardInputs(shard.sources, plan.characters, plan.motions, m.pairs, m.motions)
+        for spec in shard.sources:
+            if not spec.character.startswith("Xbot"):
+                continue
+            skinner = inputs.skinner(spec.character, params.skinning)
+            rng = source_rng(m.seed, shard.split, spec.source_id)
+            src = make_source(skinner, inputs.pose(spec.character, spec.source, rng), params, rng)
+            for p in spec.pairs:
+                cells = []
+                for mode in ("all", "outer"):
+                    prng = pair_rng(m.seed, p.pair_id)
+                    pose = inputs.pose(spec.character, p.target, prng)
+                    pp = PairParams.from_manifest(dict(m.geometry, target_surface=mode), m.pairs["skinning"])
+                    rec = make_pair(skinner, src, pose, pp, prng, p.record_ids())
+                    cells.append(hidden_shares(skinner, skinner.vertices(skinner.globals(pose))[0], rec))
+                rows.append(f"| `{p.pair_id}` | {cells[0][0]:.2%} → {cells[1][0]:.2%} | "
+                            f"{cells[0][1]:.2%} → {cells[1][1]:.2%} |")
+                print(rows[-1], flush=True)
+    return rows
+
+
 def verdict(ok: bool) -> str:
     return "**met**" if ok else "**MISSED**"
 
@@ -297,8 +386,10 @@ def main(argv: list[str]) -> int:
         stage_rows += a
         target_rows += b
         hows.append(f"{label}: {how}")
-        done.append((label, c, src))
-    peers_md = [row for label, c, src in done for row in peer_rows(label, c, src, params, quick)]
+        done.append((label, c, src, poses))
+    peers_md = [row for label, c, src, _ in done for row in peer_rows(label, c, src, params, quick)]
+    outer_md = [outer_row(label, c, poses, params) for label, c, _, poses in done]
+    real_md = realdata_rows(params) if XBOT.exists() else ["| (../shared/realdata absent) | | |"]
     load = os.getloadavg()
     body = "\n".join([
         f"One source + {N_TARGETS} targets per character, {params.n_points} points, {params.n_anchors} anchors, "
@@ -328,6 +419,23 @@ def main(argv: list[str]) -> int:
         "units: these meshes are in metres as `load_character` returns them (Xbot 1.81 m); "
         "bench/pair_stages.py measures trimesh's own 1.8 cm load of Xbot. FPS exactness: every pick attains the "
         "float32 maximum distance to the picks before it (fpsample starts from its own index).",
+        "",
+        "Hidden inner surface (issue 16): `make_pair` CPU ms per pair with `target_surface = \"all\"` and "
+        "`\"outer\"` (the default), timed alternately on the same source and targets (best of "
+        f"{REPS} per target, mean over {N_TARGETS}); the bind-pose decision runs once per character per shard; "
+        "hidden shares by the per-pose outer test (`outer.outer_mask`), all → outer. The machine is shared "
+        "with other sessions: CPU times, and ratios from one script.",
+        "",
+        "| character | bind-pose hidden faces (once per character) | make_pair all (ms) | make_pair outer (ms) | "
+        "added per pair (ms) | target points hidden | completion anchors hidden |",
+        "|---|---|---|---|---|---|---|",
+        *outer_md,
+        "",
+        "The Xbot pairs of `manifests/realdata.toml` (as a build makes them; hidden shares all → outer):",
+        "",
+        "| pair | target points hidden | completion anchors hidden |",
+        "|---|---|---|",
+        *real_md,
     ])
     write_section("pair", body, "python bench/pair.py" + (" --quick" if quick else ""))
     return 0
