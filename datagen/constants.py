@@ -23,10 +23,11 @@ EPS_WEIGHT = 1e-12        # below this a weight sum counts as zero
 
 # --- outer surface (geometry/outer.py) ------------------------------------------------------
 OUTER_PROBE_EPS = 1e-3    # probe offset along the normal, fraction of the bbox diagonal
-# probe offset of the training targets and the audit (fraction of the bbox diagonal): so small that
-# surface merely touching another part stays outer. At OUTER_PROBE_EPS (1.8 mm on a human) the
-# procedural characters' armpits and fingers put 1-19 faces on hidden surface (seeds 0-15), none
-# at this offset; Xbot's hidden area is 30.8 % at either (fast winding number = exact there).
+# probe offset of the bind-pose hidden-face decision (outer.bind_hidden_faces: where the targets
+# are drawn, and whether a character has hidden parts at all), fraction of the bbox diagonal: so
+# small that surface merely touching another part stays outer. At OUTER_PROBE_EPS (1.8 mm on a
+# human) the procedural characters' armpits and fingers put 1-19 faces on hidden surface (seeds
+# 0-15), none at this offset; Xbot's hidden area is 31 % at either (fast winding = exact there).
 OUTER_CONTACT_EPS = 1e-6
 # Barnes-Hut accuracy of the per-pose outer test (igl.FastWindingNumberBVH; libigl's default 2):
 # 4 us a query instead of 16 on Xbot; max |error| 0.11 (Xbot, Y_Bot), 0.19 (Soldier) against the

@@ -69,8 +69,8 @@ carried anchors can cover. The same threshold counts far completion anchors.
 Self-contact score (stress-test selection)
 -----------------------------------------
 ``score = fused_frac + bridged_frac + PAIR_WEIGHT * n_fused_pairs``: fused area / clean area
-(outer surface, see above) plus bridged area / wrap area, plus 0.01 per fused non-adjacent bone pair (one pair weighs
-like 1 % of the surface being swallowed), see :func:`self_contact_score`.
+(outer surface, see above) plus bridged area / wrap area, plus 0.01 per fused non-adjacent bone
+pair (one pair weighs like 1 % of the surface being swallowed), see :func:`self_contact_score`.
 """
 
 from __future__ import annotations
@@ -364,11 +364,12 @@ def exposed_area(target_vertices: np.ndarray, faces: np.ndarray, anchors: np.nda
 
     pts, fid, w = face_quadrature(target_vertices, faces, spacing)
     d, _ = cKDTree(np.asarray(anchors, dtype=np.float64)).query(pts)  # (q,)
-    far = d > threshold
-    counted = (far_outer(target_vertices, faces, pts, face_areas_normals(target_vertices, faces)[1][fid], far)
-               if outer else np.ones(len(d), dtype=bool))
     exposed_all = far_area(d, fid, w, len(faces), threshold)
-    exposed = far_area(np.where(counted, d, 0.0), fid, w, len(faces), threshold) if outer else exposed_all
+    if not outer:
+        return exposed_all, exposed_all, float(d.max())
+    normals = face_areas_normals(target_vertices, faces)[1][fid]  # (q, 3)
+    counted = far_outer(target_vertices, faces, pts, normals, d > threshold)
+    exposed = far_area(np.where(counted, d, 0.0), fid, w, len(faces), threshold)
     return exposed, exposed_all, float(d[counted].max()) if counted.any() else 0.0
 
 

@@ -60,8 +60,8 @@ def probe_eps(vertices: np.ndarray) -> float:
 
 def contact_eps(vertices: np.ndarray) -> float:
     """Probe offset where parts touch: ``constants.OUTER_CONTACT_EPS`` of the bounding-box
-    diagonal (surface within ``probe_eps`` of another part, not inside it, stays outer; what the
-    training targets and the audit use). vertices : (v, 3) float."""
+    diagonal (surface within ``probe_eps`` of another part, not inside it, stays outer; the
+    bind-pose decision, :func:`bind_hidden_faces`). vertices : (v, 3) float."""
     v = np.asarray(vertices, dtype=np.float64)
     return constants.OUTER_CONTACT_EPS * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
 
