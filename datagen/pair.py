@@ -7,7 +7,8 @@ Stages (paper sections 3.2, 3.4, 3.5; supplement A.2, B.1), each a pure function
    then centre and scale so source and target fit in ``[-extent, extent]^3``;
 3. alpha-wrap the posed source (``wrap.py``), unless ``wrap = false`` (the clean ablation);
 4. sample points + unit face normals on the wrapped source and on the clean target
-   (``geometry/sampling.py``);
+   (``geometry/sampling.py``); with ``target_surface = "outer"`` the target is sampled on its
+   outer surface (:func:`sample_target`);
 5. skin weights of each source point from its exact closest point on the posed clean source
    (``geometry/correspond.py``); ``source_bone`` = joint of largest blended weight;
 6. exact FPS anchors on the source points, start index from the source's seed (``geometry/fps.py``);
@@ -35,7 +36,7 @@ import numpy as np
 from . import constants
 from .assets.character import Character
 from .assets.motion import Pose
-from .geometry import correspond, cylinders, fps, normalize, sampling, skinning
+from .geometry import correspond, cylinders, fps, normalize, outer, sampling, skinning
 from .geometry.transforms import apply, kabsch
 from .record import PairRecord
 from .wrap import wrap_mesh
@@ -54,10 +55,12 @@ class PairParams:
     radius_ratio: float = constants.CYLINDER_RADIUS_RATIO
     extent: float = constants.EXTENT
     skinning: str = "lbs"
+    target_surface: str = "outer"
 
     @classmethod
     def from_manifest(cls, geometry: dict, skinning: str) -> "PairParams":
-        keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "radius_ratio", "extent")
+        keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "radius_ratio", "extent",
+                "target_surface")
         return cls(**{k: geometry[k] for k in keys}, skinning=skinning)
 
 
@@ -88,6 +91,7 @@ class Skinner:
         c = character
         op = skinning.LinearBlendSkinner if method == "lbs" else skinning.DualQuaternionSkinner
         self._op = op(c.vertices, c.skin_joints, c.skin_weights, c.n_joints)  # built once per mesh
+        self._hidden: np.ndarray | None = None
 
     def globals(self, pose: Pose) -> np.ndarray:
         """(p, k, 4, 4) joint world transforms of the poses (deltas on the bind pose)."""
@@ -97,6 +101,13 @@ class Skinner:
         """globals_ (p, k, 4, 4) -> posed vertices (p, v, 3) float64."""
         mats = skinning.skin_matrices(globals_, self.character.inverse_bind)
         return np.ascontiguousarray(self._op(mats))
+
+    def hidden_faces(self) -> np.ndarray:
+        """(f,) bool: the character's faces on hidden inner surface at the bind pose
+        (``outer.bind_hidden_faces``), computed on first use and kept."""
+        if self._hidden is None:
+            self._hidden = outer.bind_hidden_faces(self.character.vertices, self.character.faces)
+        return self._hidden
 
 
 @dataclass(slots=True, eq=False)
@@ -185,14 +196,37 @@ def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng
     target_motion, target_frame).
     """
     timer = timer or StageTimer()
-    c = skinner.character
     with timer("skin"):
         g_t = skinner.globals(pose)[0]
         verts_t = skinner.vertices(g_t[None])[0]
     with timer("sample"):
-        tpts, tnrm, _, _ = sampling.sample_surface(verts_t, c.faces, params.n_points, rng)
+        tpts, tnrm = sample_target(skinner, verts_t, params, rng)
     with timer("target"):
         return _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids)
+
+
+def sample_target(skinner: Skinner, vertices: np.ndarray, params: PairParams, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Stage 4 on the clean target: ``params.n_points`` area-uniform points and unit face normals
+    (n, 3) float64 on the posed mesh ``vertices`` (v, 3).
+
+    ``target_surface = "all"``, or a character with no hidden face at the bind pose (one closed
+    surface: the procedural ones): ``sampling.sample_surface`` on every face. Otherwise
+    (``"outer"``): drawn on the faces not hidden at the bind pose (``Skinner.hidden_faces``, once
+    per character), and a draw is kept only where the outer test of this pose says outer
+    (``outer.sample_outer``, probe ``outer.probe_eps``): parts slide into each other as the
+    character moves (Xbot's shells and plates hide 4-11 % of their bind-pose outer area in the
+    realdata poses), and surface in a crevice narrower than the probe under an overlapping part,
+    which the FPS continuation would otherwise pick as completion anchors, is dropped too.
+    """
+    c = skinner.character
+    if params.target_surface not in ("outer", "all"):
+        raise ValueError(f"target_surface must be 'outer' or 'all', got {params.target_surface!r}")
+    hidden = skinner.hidden_faces() if params.target_surface == "outer" else None
+    if hidden is None or not hidden.any():
+        pts, nrm, _, _ = sampling.sample_surface(vertices, c.faces, params.n_points, rng)
+        return pts, nrm
+    return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=c.faces[~hidden])
 
 
 def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairRecord:
