@@ -63,7 +63,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", choices=("local", "dask"), default="local")
     s.add_argument("--scheduler", default=None, help="dask scheduler address tcp://HOST:PORT")
     s.add_argument("--pair-timeout", type=float, default=300.0)
-    s.add_argument("--force", action="store_true", help="rebuild complete shards too")
+    s.add_argument("--force", action="store_true",
+                   help="rebuild complete shards too (and a folder that holds another dataset)")
+    s.add_argument("--lock-timeout", type=float, default=None, metavar="SECONDS",
+                   help="how long to wait for a shard another build is building (default: no limit)")
+    s.add_argument("--no-lock", action="store_true",
+                   help="take no shard locks (a file system without flock; only one build may write the folder)")
     s.add_argument("--quiet", action="store_true")
 
     s = sub.add_parser("validate", help="check shards against the schema and invariants")

@@ -1,29 +1,52 @@
 """The unit of work (a shard), its isolated execution, and ``datagen build``.
 
-``run_for_shard(task)`` is what every engine runs. It builds one shard in a **child process**
-(``python -m datagen.executors.child``) and babysits it: the child appends each pair id to a
-journal before computing it, so when the child dies (a segfault in native code) or a pair runs
-past ``pair_timeout``, the pair in flight is recorded as failed and the shard is rebuilt without
-it. A shard is written to a temporary name and renamed when complete; its failures file and then
-its completion marker (sha256, rows) are written after the rename; ``index.json`` last. Re-running
-the same command skips shards whose marker verifies and rebuilds the rest.
+``run_for_shard(task)`` is what every engine runs: the *babysitter* of one shard. It holds the
+shard's lock (``OUT/.work/<shard>.lock``, see ``lock.py``) for the whole life of the shard, so a
+second builder of the same shard (a concurrent ``datagen build``, a task that a dead Dask client
+left on a worker) waits for it, then finds the shard complete and skips it. It builds the shard
+in a **child process** (``python -m datagen.executors.child SHARD``) that dies with it (see
+``child.py``), and stops the child when the engine cancels or loses the task (``should_stop``).
+The child appends each source and pair id to the shard's journal before computing it, so when
+the child dies (a segfault in native code) or a pair runs past ``pair_timeout``, the pair in
+flight is recorded as failed and the shard is rebuilt without it.
+
+A shard is written to a temporary name and renamed when complete, then its completion marker
+(sha256, rows, failed pairs, task hash); ``index.json`` last, once every shard of the plan is
+complete. The task hash (manifest hash, the shard's pair list, schema and code versions) is in
+the marker and in the file's metadata: a rerun skips a shard only when its marker verifies and
+names the same task hash, and rebuilds the others.
+
+The journal ``OUT/.work/<shard>.journal`` logs every build of the shard, one event a line:
+``build <pid>@<host> task <hash>``, ``attempt <n>``, then the child's ``source <id>``,
+``pair <id>``, ``write`` or ``fatal <reason>``, ``excluded <pair id> crash|timeout``, and last
+``done <sha256>``, ``stopped`` (cancelled) or ``error <reason>``.
 """
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import os
+import selectors
+import socket
 import subprocess
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..errors import ConfigError
+from .lock import LockTimeout, LockUnsupported, exclusive, probe
 
-WORK_DIR = ".work"   # journals and per-shard failure lists, inside the output folder
+WORK_DIR = ".work"   # journals and locks, inside the output folder
+FOLDER_LOCK = "build.lock"  # held while the folder-level files (build.json, index.json, ...) change
 POLL_SECONDS = 0.1
 MAX_ATTEMPTS = 50    # child restarts per shard (each restart excludes one more bad pair)
+PARENT_ENV = "DATAGEN_BABYSITTER_PID"  # tells the child which process it must not outlive
+#: errors of the environment, not of one shard: they end the build (exit 1), a rerun resumes it
+ENV_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
 
 
 @dataclass(slots=True)
@@ -41,7 +64,11 @@ class ShardTask:
     geometry: dict                 # manifest [geometry]
     seed: int
     manifest_hash: str
+    task_hash: str = ""            # what the shard is built from (see task_hash())
     pair_timeout: float = 300.0
+    lock: bool = True              # take the shard's lock (False: --no-lock)
+    lock_timeout: float | None = None  # seconds to wait for a held lock (None: no limit)
+    force: bool = False            # rebuild even when complete
     exclude: dict[str, dict] = field(default_factory=dict)  # pair id -> failure row (crash/timeout)
     failpoints: str = ""           # test-only: the coordinator's DATAGEN_FAILPOINT (see child.py)
 
@@ -54,7 +81,7 @@ class ShardTask:
         return sum(len(s["pairs"]) for s in self.sources)
 
     def work_file(self, suffix: str) -> Path:
-        return Path(self.out_dir) / WORK_DIR / (self.name.replace("/", "__") + suffix)
+        return work_file(self.out_dir, self.name, suffix)
 
 
 @dataclass(slots=True)
@@ -66,87 +93,269 @@ class ShardResult:
     failures: list[dict]
     seconds: dict[str, float]      # stage -> seconds summed over the shard's pairs
     skipped: bool = False          # complete already (marker verified), not rebuilt
+    task_hash: str = ""
 
 
-def failures_file(task: ShardTask) -> Path:
-    return task.work_file(".failures.json")
+@dataclass(slots=True)
+class ShardError:
+    """A shard that could not be built this time (nothing of it is visible; a rerun retries it)."""
+
+    name: str
+    message: str
+    environment: bool              # disk full, permission denied, locks: the build ends
+
+    def __str__(self) -> str:
+        return f"shard {self.name}: {self.message}"
+
+
+class ShardFailure(Exception):
+    """Raised inside the babysitter: the shard cannot be built (becomes a ShardError)."""
+
+    def __init__(self, message: str, environment: bool = False):
+        super().__init__(message)
+        self.environment = environment
+
+
+class ShardCancelled(Exception):
+    """The engine cancelled or lost the task; the babysitter stopped its child."""
+
+
+def work_file(out_dir: str | os.PathLike, name: str, suffix: str) -> Path:
+    """``OUT/.work/<split>__<shard><suffix>``: a shard's journal, lock, child log."""
+    return Path(out_dir) / WORK_DIR / (name.replace("/", "__") + suffix)
 
 
 def journal_file(task: ShardTask) -> Path:
     return task.work_file(".journal")
 
 
+def describe_oserror(e: OSError) -> str:
+    """One line: the path(s), the reason and the errno name, e.g.
+    ``OUT/x: No space left on device (ENOSPC)``."""
+    paths = " -> ".join(str(p) for p in (e.filename, e.filename2) if p is not None)
+    code = errno.errorcode.get(e.errno, f"errno {e.errno}") if e.errno is not None else type(e).__name__
+    reason = e.strerror or str(e)
+    return f"{paths}: {reason} ({code})" if paths else f"{reason} ({code})"
+
+
+def is_environment_error(e: BaseException) -> bool:
+    return isinstance(e, OSError) and e.errno in ENV_ERRNOS
+
+
+def task_hash(manifest_hash: str, name: str, sources: list[dict]) -> str:
+    """Hash of what one shard is built from: the manifest hash (manifest text and resolved
+    inputs), the shard's name and pair list, and the schema and code versions."""
+    from .. import __version__
+    from ..shards.schema import SCHEMA_VERSION, cgal_version
+
+    blob = json.dumps({"manifest_hash": manifest_hash, "shard": name, "sources": sources,
+                       "schema_version": SCHEMA_VERSION, "datagen_version": __version__,
+                       "cgal_version": cgal_version()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
 def completed_result(task: ShardTask) -> ShardResult | None:
-    """The result of an already complete shard (marker verifies by hash), else None."""
+    """The result of an already complete shard (its marker names the task's hash and verifies
+    by the file's hash), else None."""
     from ..shards.writer import valid_marker
 
-    mark = valid_marker(task.path)  # None for a missing shard too
+    mark = valid_marker(task.path, task.task_hash)  # None for a missing shard too
     if mark is None:
         return None
-    ff = failures_file(task)
-    fails = json.loads(ff.read_text())["failures"] if ff.exists() else []
-    return ShardResult(task.name, int(mark["rows"]), int(mark["bytes"]), mark["sha256"], fails, {}, True)
+    return ShardResult(task.name, int(mark["rows"]), int(mark["bytes"]), mark["sha256"], mark["failures"], {},
+                       True, task.task_hash)
 
 
-def split_completed(tasks: list[ShardTask], on_result=None) -> tuple[list[ShardResult], list[ShardTask]]:
-    """(results of the already complete shards, reported to ``on_result``; the tasks to run).
-    Engines call it first, so that complete shards start no worker."""
+def split_completed(tasks: list[ShardTask]) -> tuple[list[ShardResult], list[ShardTask]]:
+    """(results of the already complete shards, the tasks to run): complete shards start no worker."""
     results, todo = [], []
     for t in tasks:
-        done = completed_result(t)
-        if done is None:
-            todo.append(t)
-            continue
-        results.append(done)
-        if on_result:
-            on_result(done)
+        done = None if t.force else completed_result(t)
+        (todo.append(t) if done is None else results.append(done))
     return results, todo
 
 
-def run_for_shard(task: ShardTask) -> ShardResult:
-    """Build one shard with crash and timeout isolation (see module docstring). Engine-agnostic."""
-    done = completed_result(task)
-    if done is not None:
-        return done
-    journal = journal_file(task)
-    journal.parent.mkdir(parents=True, exist_ok=True)
-    task_file = task.work_file(".task.json")
-    out_file, err_file = task.work_file(".stdout"), task.work_file(".stderr")
-    for _ in range(MAX_ATTEMPTS):
-        journal.write_text("")
-        task_file.write_text(json.dumps(asdict(task)))
-        # the child's output goes to files, not pipes: a chatty child can never block on a full pipe
-        with open(out_file, "wb") as fo, open(err_file, "wb") as fe:
-            proc = subprocess.Popen([sys.executable, "-m", "datagen.executors.child", str(task_file)],
-                                    stdout=fo, stderr=fe)
-        started, current = time.monotonic(), None
+# ------------------------------------------------------------------------------ the babysitter
+class _Journal:
+    """The babysitter's side of a shard's journal (the child appends through its own descriptor)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def write(self, line: str) -> None:
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, (line + "\n").encode())
+        finally:
+            os.close(fd)
+
+    def try_write(self, line: str) -> None:
+        """``write``, for the last words of a failed build (the disk may be full)."""
+        try:
+            self.write(line)
+        except OSError:
+            pass
+
+    def size(self) -> int:
+        return self.path.stat().st_size
+
+    def last_line(self, offset: int) -> str | None:
+        """The last complete line written after byte ``offset``, None if none."""
+        with open(self.path, "rb") as f:
+            f.seek(offset)
+            lines = f.read().decode(errors="replace").split("\n")[:-1]
+        return lines[-1] if lines else None
+
+
+def run_for_shard(task: ShardTask, should_stop=None) -> ShardResult | ShardError:
+    """Build one shard under its lock, with crash and timeout isolation (see the module
+    docstring). ``should_stop()``, polled while the child runs, says the engine gave up on the
+    task: the child is killed and ShardCancelled raised. Engine-agnostic."""
+    try:
+        journal = _Journal(journal_file(task))
+        journal.path.parent.mkdir(parents=True, exist_ok=True)
+
+        def waiting(who):
+            print(f"datagen build: shard {task.name}: waiting for {who}, which is building it "
+                  f"(lock {task.work_file('.lock')})", file=sys.stderr, flush=True)
+
+        lock = exclusive(task.work_file(".lock"), task.lock_timeout, waiting) if task.lock else nullcontext()
+        with lock:
+            done = None if task.force else completed_result(task)
+            if done is not None:
+                return done
+            journal.write(f"build {os.getpid()}@{socket.gethostname()} task {task.task_hash[:16]}")
+            try:
+                result = _build_locked(task, journal, should_stop)
+            except ShardCancelled:
+                journal.try_write("stopped")
+                raise
+            except ShardFailure as e:
+                journal.try_write("error " + str(e))
+                return ShardError(task.name, str(e), e.environment)
+            except OSError as e:
+                journal.try_write("error " + describe_oserror(e))
+                raise
+            journal.write(f"done {result.sha256}")
+            return result
+    except (LockTimeout, LockUnsupported) as e:
+        return ShardError(task.name, str(e), environment=True)
+    except OSError as e:  # the babysitter's own files: journal, lock, child log
+        return ShardError(task.name, describe_oserror(e), is_environment_error(e))
+
+
+def _build_locked(task: ShardTask, journal: _Journal, should_stop) -> ShardResult:
+    from ..shards.writer import marker_path, temps_of
+
+    marker = marker_path(task.path)
+    marker.unlink(missing_ok=True)  # from here on the shard is incomplete, whatever was there
+    for tmp in temps_of(task.path, marker):  # a killed builder's: the lock says it is gone
+        tmp.unlink(missing_ok=True)
+    for attempt in range(1, MAX_ATTEMPTS + 1):
+        journal.write(f"attempt {attempt}")
+        result = _attempt(task, journal, should_stop)
+        if result is not None:
+            return result
+    raise ShardFailure(f"gave up after {MAX_ATTEMPTS} worker restarts")
+
+
+class _Output:
+    """Non-blocking reader of the child's stdout (a pipe: it never fills up, nothing on disk)."""
+
+    def __init__(self, pipe):
+        self.pipe, self.data = pipe, bytearray()
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(pipe, selectors.EVENT_READ)
+        self.open = True
+
+    def read(self, timeout: float) -> None:
+        """Read what arrives within ``timeout`` seconds (sleeps that long after end of file)."""
+        if not self.open:
+            time.sleep(timeout)
+            return
+        if self.sel.select(timeout):
+            chunk = os.read(self.pipe.fileno(), 1 << 16)
+            self.data += chunk
+            if not chunk:
+                self.close()
+
+    def read_rest(self) -> None:
+        while self.open:
+            self.read(None)
+
+    def close(self) -> None:
+        if self.open:
+            self.sel.close()
+            self.open = False
+
+    def report(self) -> dict | None:
+        """The child's last stdout line as a JSON object (its result or its fatal error)."""
+        lines = self.data.decode(errors="replace").strip().splitlines()
+        try:
+            body = json.loads(lines[-1]) if lines else None
+        except ValueError:
+            return None
+        return body if isinstance(body, dict) else None
+
+
+def _attempt(task: ShardTask, journal: _Journal, should_stop) -> ShardResult | None:
+    """Run the child once: its result, or None after excluding the pair that crashed or hung."""
+    err_file = task.work_file(".stderr")
+    offset = journal.size()
+    with open(err_file, "wb") as fe:
+        # own session: a Ctrl-C at the terminal goes to the coordinator, which stops the children
+        proc = subprocess.Popen([sys.executable, "-m", "datagen.executors.child", str(task.path)],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=fe, start_new_session=True,
+                                env={**os.environ, PARENT_ENV: str(os.getpid())})
+    out = _Output(proc.stdout)
+    try:
+        try:  # the task, then the pipe stays open: its end of file tells the child we are gone
+            proc.stdin.write(json.dumps(asdict(task)).encode() + b"\n")
+            proc.stdin.flush()
+        except BrokenPipeError:
+            pass  # the child died at startup: its exit status and log say why
+        current, started = None, time.monotonic()
         while proc.poll() is None:
-            time.sleep(POLL_SECONDS)
-            lines = journal.read_text().splitlines()
-            if lines and lines[-1] != current:
-                current, started = lines[-1], time.monotonic()
-            if current is not None and time.monotonic() - started > task.pair_timeout:
+            out.read(POLL_SECONDS)
+            if should_stop is not None and should_stop():
+                raise ShardCancelled(task.name)
+            line = journal.last_line(offset)
+            if line != current:
+                current, started = line, time.monotonic()
+            if current and current.startswith(("pair ", "source ")) and time.monotonic() - started > task.pair_timeout:
                 proc.kill()
                 proc.wait()
-                _exclude(task, current, "timeout", "PairTimeout",
+                _exclude(task, journal, current, "timeout", "PairTimeout",
                          f"exceeded --pair-timeout {task.pair_timeout:g} s")
-                break
-        else:
-            out, err = out_file.read_text(errors="replace"), err_file.read_text(errors="replace")
-            if proc.returncode == 0:
-                result = ShardResult(**json.loads(out.strip().splitlines()[-1]))
-                for f in (task_file, journal, out_file, err_file):
-                    f.unlink(missing_ok=True)
-                return result
-            lines = journal.read_text().splitlines()
-            if not lines or lines[-1].startswith("fatal"):  # not a pair's fault (bad install, disk full, ...)
-                raise RuntimeError(f"shard {task.name}: worker failed (exit {proc.returncode}): {err.strip()[-2000:]}")
-            _exclude(task, lines[-1], "crash", "WorkerCrash",
-                     f"worker process died (exit {proc.returncode}) while building it")
-    raise RuntimeError(f"shard {task.name}: gave up after {MAX_ATTEMPTS} worker restarts")
+                return None
+        out.read_rest()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        out.close()
+        for pipe in (proc.stdin, proc.stdout):
+            try:
+                pipe.close()
+            except OSError:  # BrokenPipeError flushing stdin
+                pass
+    report = out.report() or {}
+    if proc.returncode == 0 and "sha256" in report:
+        err_file.unlink(missing_ok=True)
+        return ShardResult(**report)
+    if "fatal" in report:  # not a pair's fault (disk full, a bug, ...): the shard fails
+        raise ShardFailure(report["fatal"]["message"], bool(report["fatal"]["environment"]))
+    line = journal.last_line(offset)
+    if line and line.startswith(("pair ", "source ")):
+        _exclude(task, journal, line, "crash", "WorkerCrash",
+                 f"worker process died (exit {proc.returncode}) while building it")
+        return None
+    log = err_file.read_text(errors="replace").strip().splitlines() if err_file.exists() else []
+    raise ShardFailure(f"shard builder exited with status {proc.returncode}"
+                       f"{': ' + log[-1][:300] if log else ''} (log: {err_file})")
 
 
-def _exclude(task: ShardTask, journal_line: str, stage: str, exc: str, message: str) -> None:
+def _exclude(task: ShardTask, journal: _Journal, journal_line: str, stage: str, exc: str, message: str) -> None:
     """Record the pair (or every pair of the source) a journal line names as failed."""
     kind, ident = journal_line.split(" ", 1)
     split = task.name.split("/", 1)[0]
@@ -159,10 +368,12 @@ def _exclude(task: ShardTask, journal_line: str, stage: str, exc: str, message: 
     for pid in ids:
         task.exclude[pid] = {"pair_id": pid, "split": split, "stage": stage, "exception": exc,
                              "message": f"{kind} {message}"}
+        journal.write(f"excluded {pid} {stage}")
 
 
 # ------------------------------------------------------------------------------------- build
-def make_tasks(plan, out_dir: str, pair_timeout: float) -> list[ShardTask]:
+def make_tasks(plan, out_dir: str, pair_timeout: float, lock: bool = True, lock_timeout: float | None = None,
+               force: bool = False) -> list[ShardTask]:
     """One ShardTask per planned shard (deterministic shard -> pairs assignment)."""
     m, manifest_hash = plan.manifest, plan.manifest_hash
     tasks = []
@@ -170,14 +381,15 @@ def make_tasks(plan, out_dir: str, pair_timeout: float) -> list[ShardTask]:
         chars = sorted({s.character for s in sh.sources})
         clips = sorted({r.motion for s in sh.sources for r in [s.source, *(p.target for p in s.pairs)]
                         if r.motion != "rest"})
+        sources = [asdict(s) for s in sh.sources]
         tasks.append(ShardTask(
-            name=sh.name, out_dir=str(out_dir),
-            sources=[asdict(s) for s in sh.sources],
+            name=sh.name, out_dir=str(out_dir), sources=sources,
             characters={c: plan.characters[c] for c in chars},
             motions={c: plan.motions[c] for c in clips},
             pairs_cfg=m.pairs, motions_cfg=m.motions, strict_weights=m.characters["strict_weights"],
-            geometry=m.geometry, seed=m.seed, manifest_hash=manifest_hash, pair_timeout=pair_timeout,
-            failpoints=os.environ.get("DATAGEN_FAILPOINT", "")))
+            geometry=m.geometry, seed=m.seed, manifest_hash=manifest_hash,
+            task_hash=task_hash(manifest_hash, sh.name, sources), pair_timeout=pair_timeout,
+            lock=lock, lock_timeout=lock_timeout, force=force, failpoints=os.environ.get("DATAGEN_FAILPOINT", "")))
     return tasks
 
 
@@ -189,46 +401,155 @@ def cmd_build(args) -> int:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     if args.pair_timeout <= 0:
         raise ConfigError(f"--pair-timeout must be > 0, got {args.pair_timeout}")
+    if args.lock_timeout is not None and args.lock_timeout < 0:
+        raise ConfigError(f"--lock-timeout must be >= 0 seconds, got {args.lock_timeout}")
     if args.scheduler and args.backend != "dask":
         raise ConfigError("--scheduler needs --backend dask")
     plan = make_plan(load_manifest(args.manifest))
-    return build(plan, Path(args.out), jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
-                 pair_timeout=args.pair_timeout, force=args.force, quiet=args.quiet,
-                 progress_cls=Progress, summary=summary_table)
+    try:
+        return build(plan, Path(args.out), jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
+                     pair_timeout=args.pair_timeout, force=args.force, quiet=args.quiet, lock=not args.no_lock,
+                     lock_timeout=args.lock_timeout, progress_cls=Progress, summary=summary_table)
+    except (OSError, LockTimeout) as e:  # the folder itself: not writable, full, locked too long
+        print(f"datagen build: error: {describe_oserror(e) if isinstance(e, OSError) else e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("datagen build: interrupted; complete shards are kept, rerun the same command to resume",
+              file=sys.stderr)
+        return 130
+
+
+def _provenance(plan) -> dict:
+    """What built a folder: recorded in build.json and index.json, checked by the next build."""
+    return {"dataset": plan.manifest.dataset["name"], "manifest": str(plan.manifest.path),
+            "manifest_hash": plan.manifest_hash}
+
+
+def _previous_provenance(out: Path) -> dict | None:
+    """What the folder was last built from: index.json (a complete build), else build.json."""
+    from ..shards.writer import INDEX_NAME
+
+    for name in (INDEX_NAME, "build.json"):
+        try:
+            body = json.loads((out / name).read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(body, dict) and isinstance(body.get("dataset"), str) and body.get("manifest_hash"):
+            return body
+    return None
+
+
+def _check_owner(out: Path, plan, force: bool, quiet: bool) -> None:
+    """Refuse a folder that holds another dataset (unless ``force``); say when the manifest changed."""
+    prev, now = _previous_provenance(out), _provenance(plan)
+    if prev is None or prev["manifest_hash"] == now["manifest_hash"]:
+        return
+    if prev["dataset"] != now["dataset"] and not force:
+        raise ConfigError(
+            f"{out} holds dataset {prev['dataset']!r} (manifest {prev.get('manifest')}, manifest hash "
+            f"{prev['manifest_hash']}), not {now['dataset']!r} (manifest {now['manifest']}, manifest hash "
+            f"{now['manifest_hash']}): choose another --out, or pass --force to rebuild the folder")
+    if not quiet:
+        print(f"datagen build: {out} was built from manifest hash {prev['manifest_hash'][:16]}, now "
+              f"{now['manifest_hash'][:16]}: every shard whose task changed is rebuilt", file=sys.stderr)
+
+
+def _shard_lock(out: Path, name: str, enabled: bool, blocking: bool = True):
+    return exclusive(work_file(out, name, ".lock"), blocking=blocking) if enabled else nullcontext(True)
+
+
+def _temp_owner(out: Path, tmp: Path) -> str | None:
+    """The shard whose file a temporary file would become (``train/shard-00000.parquet``), None
+    for a folder-level file."""
+    from ..shards.writer import MARKER_SUFFIX, SHARD_PATH_RE
+
+    final = tmp.name[1:].rsplit(".tmp-", 1)[0].removesuffix(MARKER_SUFFIX)
+    try:
+        name = (tmp.parent / final).relative_to(out).as_posix()
+    except ValueError:
+        return None
+    return name if SHARD_PATH_RE.match(name) else None
+
+
+def _tidy(out: Path, plan_names: set[str], lock: bool) -> None:
+    """Remove what killed runs left (temporary files) and the shards of other plans. Run with
+    the folder lock held: only files whose writer is gone (whose lock is free) are touched."""
+    from ..shards.writer import SHARD_PATH_RE, marker_path, shard_files, temp_files, temps_of
+
+    for tmp in temp_files(out):
+        owner = _temp_owner(out, tmp)
+        if owner is None:  # folder-level: written only under the folder lock, which we hold
+            tmp.unlink(missing_ok=True)
+            continue
+        with _shard_lock(out, owner, lock, blocking=False) as taken:
+            if taken:
+                tmp.unlink(missing_ok=True)
+    for p in shard_files(out):
+        name = p.relative_to(out).as_posix()
+        if SHARD_PATH_RE.match(name) and name not in plan_names:
+            with _shard_lock(out, name, lock, blocking=False) as taken:
+                if taken:
+                    for f in (marker_path(p), p, *temps_of(p, marker_path(p))):
+                        f.unlink(missing_ok=True)
 
 
 def build(plan, out: Path, jobs: int = 1, backend: str = "local", scheduler: str | None = None,
           pair_timeout: float = 300.0, force: bool = False, quiet: bool = True, progress_cls=None,
-          summary=None) -> int:
-    """Build every shard of ``plan`` into ``out``; returns the exit status (0, or 3 if pairs failed)."""
-    from ..shards.writer import ShardInfo, atomic_write_bytes, marker_path, temp_files, write_failures, write_index
+          summary=None, lock: bool = True, lock_timeout: float | None = None) -> int:
+    """Build every shard of ``plan`` into ``out``; returns the exit status: 0, 3 if pairs or
+    shards failed, 1 if an environment error (disk full, permissions, locks) ended the build.
+    Shards that could not be built are named on stderr, one line each; then no index is written."""
+    from ..shards.writer import INDEX_NAME, ShardInfo, atomic_write_bytes, write_failures, write_index
 
-    for tmp in temp_files(out):  # leftovers of a killed run: never visible as shards
-        tmp.unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
-    # what built this folder (the audit reads it)
-    atomic_write_bytes(out / "build.json", json.dumps({"manifest": str(plan.manifest.path),
-                                                       "manifest_hash": plan.manifest_hash}, indent=1).encode())
-    tasks = make_tasks(plan, str(out), pair_timeout)
-    if force:
-        for t in tasks:
-            marker_path(t.path).unlink(missing_ok=True)
-    progress = progress_cls(sum(t.n_pairs for t in tasks), out / WORK_DIR, quiet) if progress_cls else None
-    if backend == "dask":
-        from .dask import run_dask
-        results = run_dask(tasks, scheduler=scheduler, jobs=jobs, on_result=progress and progress.shard_done)
-    else:
-        from .local import run_local
-        results = run_local(tasks, jobs=jobs, on_result=progress and progress.shard_done)
-    if progress:
-        progress.close()
-    results.sort(key=lambda r: r.name)
-    failures = [f for r in results for f in r.failures]
-    fpath = write_failures(out / "failures.parquet", failures)
-    by_split: dict[str, list] = {}
+    (out / WORK_DIR).mkdir(parents=True, exist_ok=True)
+    folder_lock = out / WORK_DIR / FOLDER_LOCK
+    if lock:
+        probe(folder_lock)
+    locked = (lambda: exclusive(folder_lock, lock_timeout)) if lock else nullcontext
+    tasks = make_tasks(plan, str(out), pair_timeout, lock, lock_timeout, force)
+    with locked():
+        _check_owner(out, plan, force, quiet)
+        _tidy(out, {t.name for t in tasks}, lock)
+        # what built this folder (the audit reads it)
+        atomic_write_bytes(out / "build.json", json.dumps(_provenance(plan), indent=1).encode())
+    results, todo = split_completed(tasks)
+    if todo:
+        with locked():
+            (out / INDEX_NAME).unlink(missing_ok=True)  # the folder is no longer what it lists
+    progress = progress_cls(sum(t.n_pairs for t in tasks), {t.name: journal_file(t) for t in tasks}, quiet) \
+        if progress_cls else None
+    on_result = progress.shard_done if progress else None
     for r in results:
-        by_split.setdefault(r.name.split("/", 1)[0], []).append(ShardInfo(r.rows, r.bytes, r.sha256, out / r.name))
-    write_index(out, by_split, fpath.path)
+        on_result and on_result(r)
+    try:
+        if not todo:
+            pass
+        elif backend == "dask":
+            from .dask import run_dask
+            results += run_dask(todo, scheduler=scheduler, jobs=jobs, on_result=on_result)
+        else:
+            from .local import run_local
+            results += run_local(todo, jobs=jobs, on_result=on_result)
+    finally:
+        if progress:
+            progress.close()
+    errors = [r for r in results if isinstance(r, ShardError)]
+    results = sorted((r for r in results if isinstance(r, ShardResult)), key=lambda r: r.name)
+    if errors:
+        for e in sorted(errors, key=lambda e: e.name):
+            print(f"datagen build: error: {e}", file=sys.stderr)
+        print(f"datagen build: {len(results)} of {len(tasks)} shards complete (kept, no index.json written); "
+              f"{'fix the cause, then ' if any(e.environment for e in errors) else ''}"
+              f"rerun the same command to build the rest", file=sys.stderr)
+        return 1 if any(e.environment for e in errors) else 3
+    failures = [f for r in results for f in r.failures]
+    with locked():
+        fpath = write_failures(out / "failures.parquet", failures)
+        by_split: dict[str, list] = {}
+        for r in results:
+            by_split.setdefault(r.name.split("/", 1)[0], []).append(
+                ShardInfo(r.rows, r.bytes, r.sha256, out / r.name, r.task_hash))
+        write_index(out, by_split, fpath.path, _provenance(plan))
     if summary is not None:
         print(summary(results, plan), file=sys.stderr if quiet else sys.stdout)
     return 3 if failures else 0

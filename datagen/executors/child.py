@@ -1,21 +1,35 @@
-"""Child-process entry of ``run_for_shard``: ``python -m datagen.executors.child TASK.json``.
+"""Child-process entry of ``run_for_shard``: ``python -m datagen.executors.child SHARD``.
 
-Builds one shard: loads the characters and clips it needs, retargets, synthesizes every pair
-(source work once per source), writes the shard atomically, then its failures file and its
-completion marker, and prints a ShardResult as one JSON line. Before each source and pair it
-appends ``source <id>`` / ``pair <id>`` to the journal, so the parent can attribute a crash or a
-hang; an error of the shard itself (writing it, say) appends ``fatal``. A test-only failpoint,
-``DATAGEN_FAILPOINT="<pair id>=crash;<pair id>=hang"`` in the environment of ``datagen build``
-(carried to every worker in the task), makes the named pairs kill the process (SIGSEGV) or hang.
+Reads its ShardTask as one JSON line on stdin and builds the shard: loads the characters and
+clips it needs, retargets, synthesizes every pair (source work once per source), writes the
+shard atomically, then its completion marker, and prints a ShardResult as one JSON line. Before
+each source and pair it appends ``source <id>`` / ``pair <id>`` to the journal (``write`` before
+writing the file), so the parent can attribute a crash or a hang; an error of the shard itself
+(an environment error such as a full disk, wherever it happens, or a bug) appends ``fatal`` and
+is printed as ``{"fatal": {"message", "environment"}}`` (one line; the traceback goes to stderr).
+
+It never outlives its babysitter: on Linux the parent-death signal (``PR_SET_PDEATHSIG``) kills
+it when the babysitter's thread dies, and everywhere a thread watching stdin (a pipe the
+babysitter holds open) ends it at end of file. SHARD in the command line only names it in ``ps``.
+
+A test-only failpoint, ``DATAGEN_FAILPOINT="<pair id>=crash;<pair id>=hang;<pair id>=enospc"``
+in the environment of ``datagen build`` (carried to every worker in the task), makes the named
+pairs kill the process (SIGSEGV), hang, or fail as on a full disk.
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import json
 import os
 import signal
 import sys
+import threading
 import time
+import traceback
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 def _failpoints(spec: str) -> dict[str, str]:
     out = {}
@@ -26,12 +40,14 @@ def _failpoints(spec: str) -> dict[str, str]:
     return out
 
 
-def _trigger(action: str) -> None:
+def _trigger(action: str, path) -> None:
     if action == "crash":
         os.kill(os.getpid(), signal.SIGSEGV)
     elif action == "hang":
         while True:
             time.sleep(3600)
+    elif action == "enospc":
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
 
 class _Journal:
@@ -48,8 +64,8 @@ def build_shard(task, journal=None) -> dict:
     from ..manifest import SourceSpec
     from ..pair import PairParams, StageTimer, make_pair, make_source
     from ..shards.schema import SchemaMeta
-    from ..shards.writer import atomic_write_bytes, write_marker, write_shard
-    from .base import failures_file
+    from ..shards.writer import temp_path, write_marker, write_shard
+    from .base import is_environment_error
 
     journal = journal or _Journal(os.devnull)
     fail_at = _failpoints(task.failpoints)
@@ -79,41 +95,83 @@ def build_shard(task, journal=None) -> dict:
             rng = source_rng(task.seed, split, s.source_id)
             src = make_source(skinner, inputs.pose(s.character, s.source, rng), params, rng, timer)
         except Exception as e:
+            if is_environment_error(e):
+                raise
             for p in live:
                 fail(p, timer.current or "source", e)
             continue
         for p in live:
             journal.mark("pair " + p.pair_id)
-            if p.pair_id in fail_at:
-                _trigger(fail_at[p.pair_id])
             try:
+                if p.pair_id in fail_at:
+                    _trigger(fail_at[p.pair_id], temp_path(task.path))
                 rng = pair_rng(task.seed, p.pair_id)
                 tgt_pose = inputs.pose(s.character, p.target, rng)
                 records.append(make_pair(skinner, src, tgt_pose, params, rng, p.record_ids(), timer))
             except Exception as e:
+                if is_environment_error(e):  # not the pair's fault: the shard fails, a rerun retries it
+                    raise
                 fail(p, timer.current or "pair", e)
 
     meta = SchemaMeta(geo["n_points"], geo["n_anchors"], geo["n_completion"], geo["point_dtype"],
-                      task.manifest_hash)
+                      task.manifest_hash, task.task_hash)
+    journal.mark("write")
     with timer("write"):
         info = write_shard(records, task.path, meta)
     failures.sort(key=lambda f: f["pair_id"])
-    atomic_write_bytes(failures_file(task), json.dumps({"failures": failures}).encode())
-    write_marker(task.path, info)  # last: the shard is complete
+    write_marker(task.path, info, failures)  # last: the shard is complete
     return {"name": task.name, "rows": info.rows, "bytes": info.bytes, "sha256": info.sha256,
-            "failures": failures, "seconds": timer.seconds}
+            "failures": failures, "seconds": timer.seconds, "task_hash": task.task_hash}
+
+
+def _die_with_parent(babysitter_pid: str | None) -> None:
+    """End this process when the babysitter that started it dies (see the module docstring)."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        except (OSError, AttributeError):
+            pass  # no prctl: the stdin watcher below still ends us
+    if babysitter_pid is not None and str(os.getppid()) != babysitter_pid:
+        os._exit(1)  # the babysitter died before the signal was armed
+
+    def watch():
+        try:
+            while os.read(0, 1 << 12):
+                pass
+        finally:
+            os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def main(argv: list[str]) -> int:
-    from .base import ShardTask, journal_file
+    from .base import PARENT_ENV, ShardTask, describe_oserror, is_environment_error, journal_file
 
-    task = ShardTask(**json.loads(open(argv[0]).read()))
-    journal = _Journal(journal_file(task))
+    line = sys.stdin.buffer.readline()
+    if not line.endswith(b"\n"):
+        return 1  # the babysitter is gone
+    _die_with_parent(os.environ.get(PARENT_ENV))
+    task = ShardTask(**json.loads(line))
+    journal = None
     try:
+        journal = _Journal(journal_file(task))
         result = build_shard(task, journal)
-    except BaseException:  # per-pair errors are caught inside: this one is the shard's own
-        journal.mark("fatal")
-        raise
+    except BaseException as e:  # per-pair errors are caught inside: this one is the shard's own
+        if isinstance(e, OSError):
+            message = describe_oserror(e)
+        else:
+            message = f"{type(e).__name__}: {' '.join(str(e).split())[:500]} (traceback in {task.work_file('.stderr')})"
+        try:
+            traceback.print_exc()
+        except OSError:  # stderr is a file on the full disk
+            pass
+        print(json.dumps({"fatal": {"message": message, "environment": is_environment_error(e)}}), flush=True)
+        if journal is not None:
+            try:
+                journal.mark("fatal " + message)
+            except OSError:
+                pass
+        return 1
     sys.stdout.write(json.dumps(result) + "\n")
     return 0
 

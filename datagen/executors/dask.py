@@ -11,13 +11,22 @@ On Slurm, ``dask-jobqueue``'s ``SLURMCluster`` gives the scheduler address the s
 shard still runs in its own child process (crash and timeout isolation), so one worker thread
 per worker process is enough. Without ``--scheduler``, ``--jobs N`` starts a LocalCluster of N
 worker processes.
+
+A task whose client died (or that the scheduler otherwise released) keeps running on its worker
+until its babysitter sees it is no longer wanted: it then kills the shard's child and releases
+the shard's lock, which a rerun's task for the same shard waits on. Keys are unique per build, so
+a rerun never adopts a task of a dead client.
 """
 
 from __future__ import annotations
 
 import itertools
+import uuid
 
-from .base import ShardResult, ShardTask, run_for_shard, split_completed
+from .base import ShardError, ShardResult, ShardTask, run_for_shard
+
+#: worker task states in which a task is still wanted (anything else: cancelled, released, gone)
+_RUNNING_STATES = ("executing", "long-running")
 
 
 # Our tasks babysit shard subprocesses, so on the LocalCluster we start, Dask's statistical
@@ -35,14 +44,28 @@ LOCAL_CLUSTER_CONFIG = {
 }
 
 
+def run_on_worker(task: ShardTask) -> ShardResult | ShardError:
+    """``run_for_shard`` as a Dask task: stops when the worker no longer runs this task."""
+    from distributed import get_worker
+
+    worker = get_worker()
+    key = worker.get_current_task()
+
+    def lost() -> bool:
+        ts = worker.state.tasks.get(key)
+        return ts is None or ts.state not in _RUNNING_STATES
+
+    return run_for_shard(task, lost)
+
+
 def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1, on_result=None
-             ) -> list[ShardResult]:
+             ) -> list[ShardResult | ShardError]:
+    """Run every task; an environment error (ShardError.environment) submits no further shard."""
     import dask
     from dask.distributed import Client, LocalCluster, as_completed
 
-    results, todo = split_completed(tasks, on_result)
-    if not todo:
-        return results
+    results = []
+    token = uuid.uuid4().hex[:12]
     with dask.config.set({} if scheduler else LOCAL_CLUSTER_CONFIG):
         cluster = None if scheduler else LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                                                      dashboard_address=None)
@@ -52,10 +75,10 @@ def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1
             # next submitted when one finishes (Dask would otherwise assign every shard up front,
             # and it cannot know their durations)
             slots = max(1, sum(w["nthreads"] for w in client.scheduler_info()["workers"].values()))
-            queue = iter(todo)
+            queue = iter(tasks)
 
             def submit(t):
-                return client.submit(run_for_shard, t, pure=False, key=f"shard-{t.name}")
+                return client.submit(run_on_worker, t, pure=False, key=f"shard-{t.name}-{token}")
 
             running = as_completed([submit(t) for t in itertools.islice(queue, slots)])
             for fut in running:
@@ -63,6 +86,8 @@ def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1
                 results.append(r)
                 if on_result:
                     on_result(r)
+                if isinstance(r, ShardError) and r.environment:
+                    queue = iter(())
                 nxt = next(queue, None)
                 if nxt is not None:
                     running.add(submit(nxt))

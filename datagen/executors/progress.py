@@ -11,8 +11,8 @@ from pathlib import Path
 class Progress:
     """Counts finished shards' pairs plus the pairs in flight (read from the shard journals)."""
 
-    def __init__(self, total: int, work_dir: Path, quiet: bool):
-        self.work_dir, self.quiet, self.done = work_dir, quiet, 0
+    def __init__(self, total: int, journals: dict[str, Path], quiet: bool):
+        self.journals, self.quiet, self.done = dict(journals), quiet, 0  # shard name -> journal
         self.bar = None
         if not quiet and sys.stderr.isatty():
             from tqdm import tqdm
@@ -24,12 +24,14 @@ class Progress:
             self._thread.start()
 
     def _in_flight(self) -> int:
+        """Pairs started by the current attempt of every shard not reported done."""
         n = 0
-        for j in self.work_dir.glob("*.journal"):
+        for j in list(self.journals.values()):
             try:
-                n += sum(1 for line in j.read_text().splitlines() if line.startswith("pair "))
+                text = j.read_text()
             except OSError:
-                pass
+                continue
+            n += text[text.rfind("\nattempt ") + 1:].count("\npair ")
         return n
 
     def _poll(self) -> None:
@@ -38,6 +40,10 @@ class Progress:
             self.bar.refresh()
 
     def shard_done(self, r) -> None:
+        """``r``: a ShardResult, or a ShardError (reported by the build at its end)."""
+        self.journals.pop(r.name, None)
+        if not hasattr(r, "rows"):
+            return
         self.done += r.rows + len(r.failures)
         if not self.quiet:
             state = "complete, skipped" if r.skipped else f"{r.bytes / 2**20:.1f} MiB"

@@ -14,7 +14,7 @@ With ``point_dtype="float16"`` the point-like float32 arrays (``FLOAT16_FIELDS``
 float16 (0.5 mm quantization on a 1 m character); ``bone_rigid`` and ``to_asset`` keep their dtype.
 
 Schema-level metadata (key ``b"datagen"``, one JSON object) in every file: schema version,
-manifest hash, project version, CGAL version, point dtype and the n/a/c sizes.
+manifest hash, the shard's task hash, project version, CGAL version, point dtype and the n/a/c sizes.
 """
 
 from __future__ import annotations
@@ -67,17 +67,18 @@ class SchemaMeta:
     n_completion: int = constants.N_COMPLETION
     point_dtype: str = "float32"
     manifest_hash: str = ""
+    task_hash: str = ""   # what exactly the shard was built from (see executors.base.task_hash)
 
     def schema(self) -> pa.Schema:
         return arrow_schema(self.n_points, self.n_anchors, self.n_completion, self.point_dtype,
-                            manifest_hash=self.manifest_hash)
+                            manifest_hash=self.manifest_hash, task_hash=self.task_hash)
 
     @classmethod
     def from_schema(cls, schema: pa.Schema) -> "SchemaMeta":
         """Inverse of ``schema()`` (reads the ``b"datagen"`` metadata); ValueError when absent."""
         meta = schema_metadata(schema)
         return cls(int(meta["n_points"]), int(meta["n_anchors"]), int(meta["n_completion"]),
-                   str(meta["point_dtype"]), str(meta.get("manifest_hash", "")))
+                   str(meta["point_dtype"]), str(meta.get("manifest_hash", "")), str(meta.get("task_hash", "")))
 
 
 def _sizes(n_points: int, n_anchors: int, n_completion: int) -> dict[str, int]:
@@ -105,7 +106,7 @@ def stored_dtype(name: str, point_dtype: str) -> str:
 
 def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.N_ANCHORS,
                  n_completion: int = constants.N_COMPLETION, point_dtype: str = "float32",
-                 manifest_hash: str = "") -> pa.Schema:
+                 manifest_hash: str = "", task_hash: str = "") -> pa.Schema:
     """The Arrow schema of a shard for pairs of ``n_points`` points, ``n_anchors`` anchors and
     ``n_completion`` completion anchors; one field per ``FIELDS`` entry, in declaration order."""
     sizes = _sizes(n_points, n_anchors, n_completion)
@@ -126,7 +127,7 @@ def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.
         md = {"kind": spec.kind, "shape": json.dumps(list(shape)), "dtype": dtype, "doc": spec.doc}
         out.append(pa.field(name, typ, nullable=False, metadata=md))
     meta = {
-        "schema_version": SCHEMA_VERSION, "manifest_hash": str(manifest_hash),
+        "schema_version": SCHEMA_VERSION, "manifest_hash": str(manifest_hash), "task_hash": str(task_hash),
         "datagen_version": __version__, "cgal_version": cgal_version(), "point_dtype": point_dtype,
         "n_points": sizes["n"], "n_anchors": sizes["a"], "n_completion": sizes["c"],
     }

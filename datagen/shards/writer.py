@@ -3,7 +3,8 @@
 Atomicity: every file goes to a temporary name in its own directory (``.NAME.tmp-<pid>``), is
 fsynced, then ``os.replace``d onto its final name (and the directory fsynced), so a reader never
 sees a truncated ``.parquet``. Order for one shard: parquet (rename) -> ``<shard>.done.json``
-marker (rename); ``index.json`` is written last, after every shard of the run.
+marker (rename: sha256, rows, the task hash the shard was built from, its failed pairs);
+``index.json`` is written last, after every shard of the run.
 
 Determinism: the same records and ``SchemaMeta`` give the same bytes (no timestamps in Parquet
 footers; ``created_by`` names the pyarrow version, so bytes are stable per pyarrow version).
@@ -32,6 +33,8 @@ INDEX_NAME = "index.json"
 FAILURES_NAME = "failures.parquet"
 
 _TMP_RE = re.compile(r"^\..+\.tmp-\d+$")
+#: a shard's path inside the output folder: ``<split>/shard-NNNNN.parquet``
+SHARD_PATH_RE = re.compile(r"^[^/]+/shard-\d{5}\.parquet$")
 
 #: the failures table: one row per pair that could not be built
 FAILURES_SCHEMA = pa.schema([
@@ -48,6 +51,7 @@ class ShardInfo(NamedTuple):
     bytes: int
     sha256: str
     path: Path
+    task_hash: str = ""  # what the shard was built from ("" when not built from a task)
 
 
 def shard_name(i: int) -> str:
@@ -75,6 +79,18 @@ def temp_files(directory: str | os.PathLike) -> list[Path]:
     Removing them is the coordinator's job at the start of a run, before any worker writes.
     """
     return sorted(p for p in Path(directory).rglob(".*.tmp-*") if p.is_file() and _TMP_RE.match(p.name))
+
+
+def temps_of(*paths: str | os.PathLike) -> list[Path]:
+    """Leftover temporary files (any writer's pid) of the final files ``paths`` (one directory)."""
+    paths = [Path(p) for p in paths]
+    prefixes = tuple(f".{p.name}.tmp-" for p in paths)
+    try:
+        with os.scandir(paths[0].parent) as it:
+            names = [e.name for e in it if e.name.startswith(prefixes)]
+    except FileNotFoundError:
+        return []
+    return sorted(paths[0].parent / n for n in names if n.rsplit(".tmp-", 1)[1].isdigit())
 
 
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
@@ -119,7 +135,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int) -> ShardInfo:
+def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int, task_hash: str = "") -> ShardInfo:
     """Write ``table`` with the shard encodings to ``path`` atomically; returns its ShardInfo."""
     if not isinstance(row_group_rows, int) or row_group_rows < 1:
         raise ValueError(f"row_group_rows={row_group_rows!r}: expected a positive integer")
@@ -144,7 +160,7 @@ def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int) -> S
             use_byte_stream_split=floats or False, use_dictionary=strings or False,
             write_statistics=scalars or False,  # min/max of 200k-value lists cost footer bytes, help nobody
         )
-        info = ShardInfo(table.num_rows, tmp.stat().st_size, sha256_file(tmp), path)
+        info = ShardInfo(table.num_rows, tmp.stat().st_size, sha256_file(tmp), path, task_hash)
         _commit(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -155,12 +171,12 @@ def write_shard(records, path: str | os.PathLike, schema_meta: SchemaMeta,
                 row_group_rows: int = ROW_GROUP_ROWS) -> ShardInfo:
     """Write ``records`` (PairRecords, in order) as one shard at ``path``, atomically.
 
-    ``schema_meta`` gives the sizes, point dtype and manifest hash. Raises ValueError (naming
+    ``schema_meta`` gives the sizes, point dtype, manifest and task hashes. Raises ValueError (naming
     pair and field) on a record of the wrong shape; then nothing is written and an existing
     ``path`` is left untouched.
     """
     table = records_to_table(records, schema_meta.schema())
-    return _write_parquet_atomic(table, Path(path), row_group_rows)
+    return _write_parquet_atomic(table, Path(path), row_group_rows, schema_meta.task_hash)
 
 
 # --- completion markers -------------------------------------------------------------------
@@ -170,11 +186,12 @@ def marker_path(path: str | os.PathLike) -> Path:
     return path.with_name(path.name + MARKER_SUFFIX)
 
 
-def write_marker(path: str | os.PathLike, info: ShardInfo) -> Path:
-    """Write ``<shard>.done.json`` (sha256, rows, bytes, schema version) after the shard's rename."""
+def write_marker(path: str | os.PathLike, info: ShardInfo, failures: list[dict] = ()) -> Path:
+    """Write ``<shard>.done.json`` (sha256, rows, bytes, schema version, ``info.task_hash`` and the
+    shard's failed pairs, ``failures`` rows as in ``write_failures``) after the shard's rename."""
     path = Path(path)
     body = {"shard": path.name, "rows": int(info.rows), "bytes": int(info.bytes), "sha256": info.sha256,
-            "schema_version": SCHEMA_VERSION}
+            "schema_version": SCHEMA_VERSION, "task_hash": info.task_hash, "failures": list(failures)}
     out = marker_path(path)
     atomic_write_bytes(out, (json.dumps(body, sort_keys=True, indent=1) + "\n").encode())
     return out
@@ -189,15 +206,20 @@ def read_marker(path: str | os.PathLike) -> dict | None:
     keys = {"rows": int, "bytes": int, "sha256": str}
     if not isinstance(body, dict) or any(not isinstance(body.get(k), t) for k, t in keys.items()):
         return None
+    if not isinstance(body.setdefault("failures", []), list):
+        return None
     return body
 
 
-def valid_marker(path: str | os.PathLike) -> dict | None:
+def valid_marker(path: str | os.PathLike, task_hash: str | None = None) -> dict | None:
     """The marker of shard ``path`` when the shard is complete (the marker exists, names the
-    current schema version, and the file's size and sha256, re-hashed now, match it), else None."""
+    current schema version and, if given, ``task_hash``, and the file's size and sha256, re-hashed
+    now, match it), else None."""
     path = Path(path)
     body = read_marker(path)
     if body is None or body.get("schema_version") != SCHEMA_VERSION:
+        return None
+    if task_hash is not None and body.get("task_hash") != task_hash:
         return None
     try:
         ok = path.stat().st_size == body["bytes"] and sha256_file(path) == body["sha256"]
@@ -230,12 +252,13 @@ def write_failures(path: str | os.PathLike, rows) -> ShardInfo:
     return _write_parquet_atomic(table, Path(path), row_group_rows=max(1, len(rows)))
 
 
-def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path: str | os.PathLike | None = None
-                ) -> Path:
+def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path: str | os.PathLike | None = None,
+                provenance: dict | None = None) -> Path:
     """Write ``out_dir/index.json`` atomically (call it last): per shard its split, path relative to
-    ``out_dir``, rows, bytes, sha256 and schema version, plus the failures table's path.
+    ``out_dir``, rows, bytes, sha256, schema version and task hash, plus the failures table's path.
 
     ``shards_by_split`` : split name -> list of ShardInfo (paths inside ``out_dir``).
+    ``provenance`` : what built the folder (``dataset``, ``manifest``, ``manifest_hash``), kept at the top.
     """
     out_dir = Path(out_dir)
     root = out_dir.resolve()
@@ -249,7 +272,8 @@ def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path
             except ValueError:
                 raise ValueError(f"shard {info.path} is not inside the index folder {out_dir}") from None
             shards.append({"split": str(split), "path": rel.as_posix(), "rows": int(info.rows),
-                           "bytes": int(info.bytes), "sha256": info.sha256, "schema_version": SCHEMA_VERSION})
+                           "bytes": int(info.bytes), "sha256": info.sha256, "schema_version": SCHEMA_VERSION,
+                           **({"task_hash": info.task_hash} if info.task_hash else {})})
     failures = None
     if failures_path is not None:
         fp = Path(failures_path)
@@ -258,8 +282,8 @@ def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path
     splits = {}
     for s in shards:
         splits[s["split"]] = splits.get(s["split"], 0) + s["rows"]
-    body = {"schema_version": SCHEMA_VERSION, "rows": sum(splits.values()), "splits": splits,
-            "shards": shards, "failures": failures}
+    body = {**(provenance or {}), "schema_version": SCHEMA_VERSION, "rows": sum(splits.values()),
+            "splits": splits, "shards": shards, "failures": failures}
     out = out_dir / INDEX_NAME
     atomic_write_bytes(out, (json.dumps(body, indent=1) + "\n").encode())
     return out
