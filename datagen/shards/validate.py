@@ -3,8 +3,9 @@
 Checks (the name printed with each problem):
 
 - ``index``: ``DIR/index.json`` present, every listed shard present with the listed rows, bytes,
-  sha256 and schema version, no unlisted shard; ``failures``: the failures table it names exists
-  and has the failures schema.
+  sha256 and schema version, no unlisted shard; ``provenance``: every shard's metadata names the
+  index's manifest hash and the shard's task hash (no shard of another build under its name);
+  ``failures``: the failures table it names exists and has the failures schema.
 - ``readable``, ``metadata``, ``schema_version``, ``schema`` (field names and Arrow types vs the
   schema derived from ``FIELDS`` and the file's sizes), ``shape`` (field metadata shape / dtype).
 - Per row: ``finite`` (every float), ``unit_normals``, ``anchor_idx`` (in range, unique),
@@ -323,11 +324,14 @@ def _check_index(root: Path) -> tuple[list[Problem], list[tuple[Path, str | None
             problems.append(Problem(s["path"], None, None, "index",
                                     f"index schema version {s.get('schema_version')!r}, expected {SCHEMA_VERSION}"))
         try:
-            rows = pq.ParquetFile(p).metadata.num_rows
+            pf = pq.ParquetFile(p)
         except Exception:
-            rows = None  # reported as unreadable by the shard checks
-        if rows is not None and rows != s["rows"]:
-            problems.append(Problem(s["path"], None, None, "index", f"{rows} rows, index.json says {s['rows']}"))
+            pf = None  # reported as unreadable by the shard checks
+        if pf is not None and pf.metadata.num_rows != s["rows"]:
+            problems.append(Problem(s["path"], None, None, "index",
+                                    f"{pf.metadata.num_rows} rows, index.json says {s['rows']}"))
+        if pf is not None:
+            problems += _check_provenance(s, pf.schema_arrow, index.get("manifest_hash"))
         listed.append((p, str(s["split"])))
     known = {p.resolve() for p, _ in listed}
     for p in on_disk:
@@ -346,6 +350,21 @@ def _check_index(root: Path) -> tuple[list[Problem], list[tuple[Path, str | None
             except Exception as e:
                 problems.append(Problem(str(index["failures"]), None, None, "failures", f"unreadable: {e}"))
     return problems, listed
+
+
+def _check_provenance(entry: dict, schema: pa.Schema, manifest_hash: str | None) -> list[Problem]:
+    """The shard's metadata against what index.json says built it (manifest hash, task hash)."""
+    try:
+        meta = schema_metadata(schema)
+    except ValueError:
+        return []  # reported by the shard's metadata check
+    out = []
+    for key, want in (("manifest_hash", manifest_hash), ("task_hash", entry.get("task_hash"))):
+        if want and meta.get(key) != want:
+            out.append(Problem(entry["path"], None, None, "provenance",
+                               f"built with {key} {meta.get(key) or 'none'}, index.json says {want} "
+                               f"(a shard of another build)"))
+    return out
 
 
 def validate_dir(directory: str | Path) -> list[Problem]:
