@@ -220,7 +220,7 @@ def test_dask_client_killed_mid_build_then_rerun(ref, tmp_path):
             starts = [i for i, line in enumerate(lines) if line.startswith("build ")]
             for i, j in zip(starts, starts[1:]):
                 assert lines[j - 1].split(" ", 1)[0] in ("done", "stopped"), (name, lines)
-            assert lines[-1].startswith("done "), (name, lines)
+            assert lines[-1].split(" ", 1)[0] in ("done", "stopped"), (name, lines)  # stopped: after its marker
         # the dead client's shard children are gone (the workers stopped them), the workers are not
         deadline = time.monotonic() + DEADLINE
         while [c for w in workers for c in w.children(recursive=True) if "datagen.executors.child" in c.cmdline()]:

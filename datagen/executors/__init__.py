@@ -1,4 +1,4 @@
-"""Engines that run shards: ``local`` (joblib/loky process pool) and ``dask`` (dask.distributed).
+"""Engines that run shards: ``local`` (babysitter threads) and ``dask`` (dask.distributed).
 
 Both call the one engine-agnostic ``base.run_for_shard``; nothing below this package imports an
 engine.

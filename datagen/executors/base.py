@@ -315,8 +315,10 @@ def _attempt(task: ShardTask, journal: _Journal, should_stop) -> ShardResult | N
         except BrokenPipeError:
             pass  # the child died at startup: its exit status and log say why
         current, started = None, time.monotonic()
-        while proc.poll() is None:
+        while True:
             out.read(POLL_SECONDS)
+            if proc.poll() is not None:
+                break
             if should_stop is not None and should_stop():
                 raise ShardCancelled(task.name)
             line = journal.last_line(offset)
