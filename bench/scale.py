@@ -10,8 +10,8 @@ clips are generated once, before any timing. Configurations run alternately ``--
 (other work on the machine hits all of them) and the best wall time of each is reported.
 
 RSS: a psutil thread samples the build's process tree every ``SAMPLE_S``. A *worker* is the
-process running ``run_for_shard`` (the build itself with ``--jobs 1``, a loky or Dask worker
-otherwise) together with its shard child (``python -m datagen.executors.child``, where the
+process running ``run_for_shard`` (the build itself on the local engine, whose babysitters are
+threads; a Dask worker otherwise) together with its shard child (``python -m datagen.executors.child``, where the
 pairs are computed); its peak is the largest sampled sum of the two. ``ru_maxrss`` of
 ``RUSAGE_CHILDREN`` (largest single descendant over all builds) is reported as a cross-check.
 

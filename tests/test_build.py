@@ -1,17 +1,12 @@
-"""`datagen build`: byte determinism across worker counts and engines, resume after kill -9,
-failure isolation (bad assets, crashing and hanging pairs), validation of the output."""
+"""`datagen build`: byte determinism across worker counts and engines, failure isolation (bad
+assets, crashing and hanging pairs), validation of the output. Resume after kill -9, locks and
+exit codes: tests/test_resume.py."""
 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
-import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -95,26 +90,6 @@ def test_dask_local_cluster_gives_identical_bytes(tmp_path):
         assert cli(["build", str(m), "--out", str(tmp_path / "dask"), "--backend", "dask",
                     "--scheduler", cluster.scheduler_address, "--quiet"]) == 0
     assert shard_bytes(tmp_path / "local") == shard_bytes(tmp_path / "dask")
-
-
-def test_kill_9_then_rerun_gives_same_bytes(tmp_path):
-    m = manifest(tmp_path, DEMO_LIKE.replace("pairs_per_shard = 4", "pairs_per_shard = 2"))
-    assert cli(["build", str(m), "--out", str(tmp_path / "ref"), "--quiet"]) == 0
-    out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "datagen.cli", "build", str(m), "--out", str(out), "--quiet"]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not list(out.rglob("*.done.json")):
-        time.sleep(0.05)
-    time.sleep(0.3)  # somewhere inside the next shard
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    for p in out.rglob("shard-*.parquet"):  # whatever is visible is a complete file
-        pq.read_metadata(p)
-    assert len(list(out.rglob("shard-*.parquet"))) < len(shard_bytes(tmp_path / "ref")), "killed too late"
-    assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
-    assert shard_bytes(out) == shard_bytes(tmp_path / "ref")
-    assert not [p for p in out.rglob("*") if ".tmp" in p.name]
 
 
 def _nan_weights_glb(src: Path, dst: Path) -> None:
