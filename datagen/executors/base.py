@@ -280,8 +280,10 @@ class _Output:
                 self.close()
 
     def read_rest(self) -> None:
-        while self.open:
-            self.read(None)
+        """After the child's exit: what it wrote is in the pipe (a process it left behind
+        holding the pipe open cannot make this wait)."""
+        while self.open and self.sel.select(0):
+            self.read(0)
 
     def close(self) -> None:
         if self.open:
@@ -407,12 +409,12 @@ def cmd_build(args) -> int:
         raise ConfigError(f"--lock-timeout must be >= 0 seconds, got {args.lock_timeout}")
     if args.scheduler and args.backend != "dask":
         raise ConfigError("--scheduler needs --backend dask")
-    plan = make_plan(load_manifest(args.manifest))
     try:
+        plan = make_plan(load_manifest(args.manifest))
         return build(plan, Path(args.out), jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
                      pair_timeout=args.pair_timeout, force=args.force, quiet=args.quiet, lock=not args.no_lock,
                      lock_timeout=args.lock_timeout, progress_cls=Progress, summary=summary_table)
-    except (OSError, LockTimeout) as e:  # the folder itself: not writable, full, locked too long
+    except (OSError, LockTimeout) as e:  # inputs unreadable, the folder not writable, full, locked too long
         print(f"datagen build: error: {describe_oserror(e) if isinstance(e, OSError) else e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

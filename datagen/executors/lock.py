@@ -77,13 +77,8 @@ def _try_flock(fd: int, path: Path) -> bool:
 def probe(path: str | os.PathLike) -> None:
     """Check that the file system of ``path`` (a lock file, created if missing) supports flock;
     raises LockUnsupported when it does not. A lock held by someone else is a working lock."""
-    path = Path(path)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        if _try_flock(fd, path):
-            fcntl.flock(fd, fcntl.LOCK_UN)
-    finally:
-        os.close(fd)
+    with exclusive(path, blocking=False):
+        pass
 
 
 def _acquire(fd: int, path: Path, timeout: float | None, deadline: float | None, on_wait, blocking: bool) -> bool:
