@@ -45,6 +45,7 @@ FOLDER_LOCK = "build.lock"  # held while the folder-level files (build.json, ind
 POLL_SECONDS = 0.1
 MAX_ATTEMPTS = 50    # child restarts per shard (each restart excludes one more bad pair)
 PARENT_ENV = "DATAGEN_BABYSITTER_PID"  # tells the child which process it must not outlive
+OUTPUT_KEEP = 1 << 24  # bytes of the child's stdout kept (its report is the last line)
 #: errors of the environment, not of one shard: they end the build (exit 1), a rerun resumes it
 ENV_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
 
@@ -171,7 +172,10 @@ def split_completed(tasks: list[ShardTask]) -> tuple[list[ShardResult], list[Sha
     results, todo = [], []
     for t in tasks:
         done = None if t.force else completed_result(t)
-        (todo.append(t) if done is None else results.append(done))
+        if done is None:
+            todo.append(t)
+        else:
+            results.append(done)
     return results, todo
 
 
@@ -276,6 +280,7 @@ class _Output:
         if self.sel.select(timeout):
             chunk = os.read(self.pipe.fileno(), 1 << 16)
             self.data += chunk
+            del self.data[:-OUTPUT_KEEP]  # a library chatting on stdout cannot fill the memory
             if not chunk:
                 self.close()
 
@@ -523,15 +528,13 @@ def build(plan, out: Path, jobs: int = 1, backend: str = "local", scheduler: str
     progress = progress_cls(sum(t.n_pairs for t in tasks), {t.name: journal_file(t) for t in tasks}, quiet) \
         if progress_cls else None
     on_result = progress.shard_done if progress else None
-    for r in results:
-        on_result and on_result(r)
+    for r in results if progress else ():
+        progress.shard_done(r)
     try:
-        if not todo:
-            pass
-        elif backend == "dask":
+        if todo and backend == "dask":
             from .dask import run_dask
             results += run_dask(todo, scheduler=scheduler, jobs=jobs, on_result=on_result)
-        else:
+        elif todo:
             from .local import run_local
             results += run_local(todo, jobs=jobs, on_result=on_result)
     finally:
