@@ -91,6 +91,11 @@ def shard_bytes(out: Path) -> dict[str, bytes]:
     return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("shard-*.parquet"))}
 
 
+def copy_of(folder: Path, dst: Path) -> Path:
+    shutil.copytree(folder, dst)
+    return dst
+
+
 def journals(out: Path) -> dict[str, list[str]]:
     return {p.name: p.read_text().splitlines() for p in sorted((out / ".work").glob("*.journal"))}
 
@@ -323,8 +328,7 @@ sys.stdin.read()
 
 def test_changed_geometry_rebuilds_to_the_new_bytes(ref, tmp_path):
     m, ref_out = ref
-    out = tmp_path / "out"
-    shutil.copytree(ref_out, out)
+    out = copy_of(ref_out, tmp_path / "out")
     m2 = tiny(tmp_path / "tiny.toml", n_points=128)  # the same dataset, edited
     assert cli(["build", str(m2), "--out", str(out), "--quiet"]) == 0
     assert cli(["build", str(m2), "--out", str(tmp_path / "fresh"), "--quiet"]) == 0
@@ -335,20 +339,18 @@ def test_changed_geometry_rebuilds_to_the_new_bytes(ref, tmp_path):
 
 def test_fewer_shards_remove_the_stale_ones(ref, tmp_path):
     m, ref_out = ref
-    out = tmp_path / "out"
-    shutil.copytree(ref_out, out)
+    out = copy_of(ref_out, tmp_path / "out")
     m2 = tiny(tmp_path / "m.toml", per_shard=2)  # same dataset name, 2 shards of 2 pairs
     assert cli(["build", str(m2), "--out", str(out), "--quiet"]) == 0
     assert sorted(shard_bytes(out)) == ["train/shard-00000.parquet", "train/shard-00001.parquet"]
-    assert not list(out.rglob("*.done.json"))[2:]
+    assert len(list(out.rglob("*.done.json"))) == 2
     assert cli(["validate", str(out)]) == 0
 
 
 def test_another_manifest_is_refused_unless_force(ref, other, tmp_path, capsys):
     m, ref_out = ref
     om, other_out = other
-    out = tmp_path / "out"
-    shutil.copytree(ref_out, out)
+    out = copy_of(ref_out, tmp_path / "out")
     capsys.readouterr()
     assert cli(["build", str(om), "--out", str(out), "--quiet"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
@@ -364,8 +366,7 @@ def test_another_manifest_is_refused_unless_force(ref, other, tmp_path, capsys):
 def test_validate_fails_on_a_hand_mixed_folder(ref, other, tmp_path, capsys):
     _, ref_out = ref
     _, other_out = other
-    out = tmp_path / "out"
-    shutil.copytree(ref_out, out)
+    out = copy_of(ref_out, tmp_path / "out")
     victim = "train/shard-00001.parquet"
     shutil.copy(other_out / victim, out / victim)
     assert cli(["validate", str(out)]) == 1
@@ -427,3 +428,17 @@ def test_unwritable_output_folder_exits_1_not_2(ref, tmp_path, capsys):
     assert cli(["build", str(m), "--out", str(blocker / "out"), "--quiet"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(blocker) in err[0] and "ENOTDIR" in err[0]
+
+
+def test_write_errors_name_the_file(tmp_path, monkeypatch):
+    """write(), fsync() and pyarrow raise OSErrors without a file name: the writer adds it."""
+    import datagen.shards.writer as writer
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "Error writing bytes to file. Detail: [errno 28] No space left on device")
+
+    monkeypatch.setattr(writer.os, "fsync", full)
+    with pytest.raises(OSError) as e:
+        writer.atomic_write_bytes(tmp_path / "index.json", b"{}")
+    assert (e.value.errno, e.value.filename) == (errno.ENOSPC, str(writer.temp_path(tmp_path / "index.json")))
+    assert not list(tmp_path.iterdir())

@@ -16,6 +16,7 @@ import hashlib
 import json
 import os
 import re
+from contextlib import contextmanager
 from pathlib import Path
 from typing import NamedTuple
 
@@ -122,15 +123,27 @@ def _commit(tmp: Path, path: Path) -> None:
     _fsync_dir(path.parent)
 
 
+@contextmanager
+def _named(path: Path):
+    """Errors of writes name ``path`` (``write``, ``fsync`` and pyarrow's errors name no file)."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is None and e.errno:
+            raise OSError(e.errno, os.strerror(e.errno), str(path)) from e
+        raise
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` so that readers see the old file or the whole new one: a
     ``temp_path`` file (which ``temp_files`` finds after a crash), fsynced, then renamed."""
     path = Path(path)
     tmp = temp_path(path)
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        _commit(tmp, path)
+        with _named(tmp):
+            with open(tmp, "wb") as f:
+                f.write(data)
+            _commit(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -155,13 +168,14 @@ def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int, task
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_path(path)
     try:
-        pq.write_table(
-            table, tmp, row_group_size=row_group_rows, compression="zstd", compression_level=ZSTD_LEVEL,
-            use_byte_stream_split=floats or False, use_dictionary=strings or False,
-            write_statistics=scalars or False,  # min/max of 200k-value lists cost footer bytes, help nobody
-        )
-        info = ShardInfo(table.num_rows, tmp.stat().st_size, sha256_file(tmp), path, task_hash)
-        _commit(tmp, path)
+        with _named(tmp):
+            pq.write_table(
+                table, tmp, row_group_size=row_group_rows, compression="zstd", compression_level=ZSTD_LEVEL,
+                use_byte_stream_split=floats or False, use_dictionary=strings or False,
+                write_statistics=scalars or False,  # min/max of 200k-value lists cost footer bytes, help nobody
+            )
+            info = ShardInfo(table.num_rows, tmp.stat().st_size, sha256_file(tmp), path, task_hash)
+            _commit(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
     return info
