@@ -296,6 +296,32 @@ def test_file_system_without_flock_is_refused(ref, tmp_path, monkeypatch, capsys
     assert shard_bytes(tmp_path / "out") == shard_bytes(ref_out)
 
 
+def test_lock_excludes_threads_of_one_process(tmp_path):
+    """flock over NFS is a per-process POSIX lock: threads of one process are kept apart first."""
+    from datagen.executors.lock import LockTimeout, exclusive
+
+    path = tmp_path / "x.lock"
+    with exclusive(path) as taken:
+        assert taken
+        got = []
+        t = threading.Thread(target=lambda: got.append(_try(lambda: exclusive(path, timeout=0.05))))
+        t.start()
+        t.join()
+        assert isinstance(got[0], LockTimeout) and "this process" in str(got[0])
+        with exclusive(path, blocking=False) as again:
+            assert again is False
+    with exclusive(path, timeout=0) as taken:
+        assert taken and path.read_text().startswith(f"{os.getpid()}@")
+
+
+def _try(make):
+    try:
+        with make():
+            return None
+    except Exception as e:
+        return e
+
+
 def test_lock_held_elsewhere_waits_then_times_out(ref, tmp_path, capsys):
     m, ref_out = ref
     out = tmp_path / "out"
