@@ -17,6 +17,11 @@ WEIGHT_SUM_TOLERANCE = 0.01   # rows whose weight sum is off by more than this a
 MAX_BVH_FRAMES = 10_000_000   # a BVH claiming more frames fails before allocating
 MAX_ASSET_BYTES = 2 << 30     # refuse asset files larger than 2 GiB
 
+# --- animation clips (glTF animations, FBX takes; assets/clips.py) ---------------------------
+CLIP_FPS = 30.0           # sampling rate of a clip whose keys sit on no regular grid
+KEY_TIME_TOL = 1e-4       # seconds: key times closer than this count as one key
+MAX_CLIP_FRAMES = 10_000_000  # a clip longer than this many frames at its sampling rate fails
+
 # --- geometric tolerances -------------------------------------------------------------------
 EPS_LENGTH = 1e-12        # below this a length counts as zero (normalization guards)
 EPS_WEIGHT = 1e-12        # below this a weight sum counts as zero

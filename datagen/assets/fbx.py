@@ -63,15 +63,16 @@ def load_fbx(path: str | os.PathLike, strict: bool = False) -> Character:
         raise AssetFormatError(path, f"inconsistent FBX data ({type(e).__name__}: {e})") from e
 
 
-def _extract_in_child(path: str) -> dict:
-    """Run the ufbx extraction in a child interpreter -> dict of numpy arrays."""
+def _extract_in_child(path: str, module: str = "datagen.assets.fbx", args: tuple[str, ...] = ()) -> dict:
+    """Run a ufbx extraction (``python -m MODULE IN OUT *ARGS``) in a child interpreter -> dict
+    of numpy arrays (the clip sampler in ``clips.py`` uses it too)."""
     root = str(Path(__file__).resolve().parents[2])
     env = dict(os.environ)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     with tempfile.TemporaryDirectory(prefix="datagen-fbx-") as tmp:
         out = os.path.join(tmp, "scene.npz")
         try:
-            proc = subprocess.run([sys.executable, "-m", "datagen.assets.fbx", os.path.abspath(path), out],
+            proc = subprocess.run([sys.executable, "-m", module, os.path.abspath(path), out, *args],
                                   capture_output=True, timeout=FBX_TIMEOUT_S, env=env)
         except subprocess.TimeoutExpired:
             raise AssetFormatError(path, f"FBX extraction took more than {FBX_TIMEOUT_S:g} s") from None

@@ -68,10 +68,15 @@ class Pose:
       joint's **bind-pose** local rotation (identity = bind pose).
     root_translation : (p, 3) float64
       World-space offset added to the root joint's translation (zeros = in place).
+    local : (p, k, 4, 4) float64 or None
+      The joints' local transforms the rotations apply to (relative to the parent joint's
+      posed world transform; roots to ``Character.base``), in place of the bind-pose locals:
+      a character's own animation clip (``clips.clip_pose``). None = the bind pose.
     """
 
     rotations: np.ndarray
     root_translation: np.ndarray
+    local: np.ndarray | None = None
 
     @property
     def n_poses(self) -> int:

@@ -295,7 +295,9 @@ def character_pose_globals(character, pose, rest: str = "bind") -> np.ndarray:
       ``L_j = inv(bind_global[parent]) @ bind_global[j]`` (roots ``inv(base[j]) @ bind_global[j]``),
       composed as ``T R q S K`` (``K`` is the shear residual of ``L`` that a TRS cannot hold;
       identity for ordinary rigs), and ``root_translation`` is added to the roots' **world**
-      translation. Identity deltas give ``bind_global`` back.
+      translation. Identity deltas give ``bind_global`` back. ``pose.local`` (p, k, 4, 4), when
+      set, replaces the bind-pose ``L`` (a character's own clip; identity deltas give the
+      clip's joint transforms).
       ``"scene"``: the rotations are deltas on top of the scene-graph rest TRS
       (``node.rotation := node.rotation * q``, the pose-file convention of ../shared/oracle),
       and ``root_translation`` is added to each root joint's local translation (the root's
@@ -314,13 +316,17 @@ def character_pose_globals(character, pose, rest: str = "bind") -> np.ndarray:
     if rt.shape != (q.shape[0], 3):
         raise ValueError(f"pose.root_translation must be ({q.shape[0]}, 3), got {rt.shape}")
     base = np.asarray(character.base, dtype=np.float64)
+    own = getattr(pose, "local", None)
+    if own is not None and (rest != "bind" or np.shape(own) != (q.shape[0], k, 4, 4)):
+        raise ValueError(f"pose.local must be ({q.shape[0]}, {k}, 4, 4) with rest='bind', got "
+                         f"{np.shape(own)} with rest={rest!r}")
     if rest == "bind":
-        local = bind_local_matrices(character)  # (k, 4, 4)
+        local = bind_local_matrices(character) if own is None else np.asarray(own, dtype=np.float64)  # ([p,] k, 4, 4)
         with np.errstate(divide="ignore", invalid="ignore"):  # matrix_to_quat's unused branches
             t, r, s = matrix_to_trs(local)
         trs = trs_to_matrix(t, r, s)
         shear = np.linalg.solve(trs, local)  # (k, 4, 4), identity unless L has shear
-        r_pose = quat_mul(r[None], q)  # (p, k, 4)
+        r_pose = quat_mul(r, q)  # (p, k, 4)
         local_pose = trs_to_matrix(t, r_pose, s) @ shear  # (p, k, 4, 4)
         return _fk_locals(parents, local_pose, _root_shift(rt, parents, base))
     if rest == "scene":
