@@ -42,9 +42,15 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("pose", help="pose a character and write the skinned mesh")
     s.add_argument("character")
     g = s.add_mutually_exclusive_group(required=True)
-    g.add_argument("--motion", help="BVH clip, retargeted onto the character")
-    g.add_argument("--pose", help="POSE.json: joint name or '#<node>' -> quaternion [w, x, y, z]")
-    s.add_argument("--frame", type=int, default=0, help="frame of --motion (default 0)")
+    g.add_argument("--motion", metavar="FILE[#CLIP]",
+                   help="a BVH clip, glTF animation or FBX take (name or index; default the first): the "
+                        "character's own clips apply directly, other files' are retargeted")
+    g.add_argument("--pose", help="POSE.json or inline JSON: joint name or '#<node>' -> quaternion [w, x, y, z] "
+                                  "on the scene-graph rest ({} = that rest)")
+    t = s.add_mutually_exclusive_group()
+    t.add_argument("--frame", type=int, default=None, help="frame of --motion (default 0)")
+    t.add_argument("--time", type=float, default=None, metavar="SECONDS",
+                   help="time of --motion in the clip's own seconds, with the clip's interpolation")
     s.add_argument("--skinning", choices=("lbs", "dqs"), default="lbs")
     s.add_argument("-o", "--out", required=True, help="OUT.ply | .obj | .glb | .npz")
 

@@ -1,6 +1,8 @@
 """The inputs of one shard: characters and clips loaded once, clips retargeted once per
 (character, clip), and the poses of every source and target built the same way wherever they
-are needed (the shard builder and the audit).
+are needed (the shard builder and the audit). A glTF / FBX clip is sampled once per shard at
+the frames its sources and targets use (plus frame 0, the retarget reference); a clip of the
+character's own file (same bytes) is applied to its skeleton directly (``clips.clip_pose``).
 
 Random streams: ``source_rng`` and ``pair_rng`` derive from (manifest seed, identity) only, so a
 pose or a sample never depends on which worker builds it.
@@ -52,6 +54,9 @@ class ShardInputs:
             for ref in [s.source, *(p.target for p in s.pairs)]:
                 if ref.motion != "rest":
                     self.needed.setdefault((s.character, ref.motion), set()).add(int(ref.frame))
+        self.clip_frames: dict[str, set[int]] = {}  # frames per clip, over all characters
+        for (_, clip), frames in self.needed.items():
+            self.clip_frames.setdefault(clip, {0}).update(frames)
         self._poses: dict[tuple[str, str], tuple[list[int], Pose]] = {}
 
     def character(self, cid: str):
@@ -81,8 +86,7 @@ class ShardInputs:
     def pose(self, cid: str, ref: PoseRef, rng: np.random.Generator) -> Pose:
         """One pose of ``ref`` on character ``cid`` (bind-pose deltas), with finger and twist
         augmentation drawn from ``rng`` as the manifest asks."""
-        from .assets.bvh import read_bvh
-        from .assets.retarget import retarget
+        from .geometry.skinning import bind_local_matrices
         from .poses import apply_finger_pose, apply_twist, finger_pose, identity_pose, twist_pose
 
         c = self.character(cid)
@@ -91,20 +95,44 @@ class ShardInputs:
         else:
             key = (cid, ref.motion)
             if key not in self._poses:
-                if ref.motion not in self.motions:
-                    with self.timer("load_motion"):
-                        self.motions[ref.motion] = read_bvh(self.paths_m[ref.motion])
                 frames = sorted(self.needed[key])
-                with self.timer("retarget"):
-                    p = retarget(self.motions[ref.motion], c, frames=frames,
-                                 joint_map=self.motions_cfg["joint_map"] or None,
-                                 root=self.motions_cfg["root_translation"])
-                self._poses[key] = (frames, p)
+                self._poses[key] = (frames, self._clip_poses(c, ref.motion, frames))
             frames, p = self._poses[key]
             i = frames.index(int(ref.frame))
-            pose = Pose(p.rotations[i:i + 1].copy(), p.root_translation[i:i + 1].copy())
+            pose = Pose(p.rotations[i:i + 1].copy(), p.root_translation[i:i + 1].copy(),
+                        None if p.local is None else p.local[i:i + 1].copy())
         if rng.random() < self.cfg["finger_prob"]:
-            apply_finger_pose(pose, finger_pose(c, rng))
+            fingers = finger_pose(c, rng)
+            if pose.local is not None and fingers:  # own clip: the fingers' pose replaces the clip's
+                pose.local[0, list(fingers)] = bind_local_matrices(c)[list(fingers)]
+            apply_finger_pose(pose, fingers)
         if self.cfg["twist_deg"] > 0:
             apply_twist(pose, twist_pose(c, rng, self.cfg["twist_deg"]))
         return pose
+
+    def _clip_poses(self, c, mid: str, frames: list[int]) -> Pose:
+        """Poses of clip ``mid`` at ``frames`` on character ``c``: BVH and other files' clips
+        retargeted, the character's own clips applied directly."""
+        from .assets.bvh import read_bvh
+        from .assets.clips import clip_motion, clip_pose, is_clip_file, sample_clip, split_clip_ref
+        from .assets.retarget import retarget
+
+        cfg = self.motions_cfg
+        joint_map, root = cfg["joint_map"] or None, cfg["root_translation"]
+        path, selector = split_clip_ref(self.paths_m[mid])
+        if not is_clip_file(path):
+            if mid not in self.motions:
+                with self.timer("load_motion"):
+                    self.motions[mid] = read_bvh(path)
+            with self.timer("retarget"):
+                return retarget(self.motions[mid], c, frames=frames, joint_map=joint_map, root=root)
+        want = tuple(sorted(self.clip_frames[mid]))
+        if (mid, want) not in self.motions:
+            with self.timer("load_motion"):
+                self.motions[mid, want] = sample_clip(path, selector, frames=list(want), fps=cfg.get("fps"))
+        samples = self.motions[mid, want]
+        sub = np.searchsorted(want, frames)  # positions of the frames among the sampled ones
+        with self.timer("retarget"):
+            if samples.file.sha256 == c.sha256:
+                return clip_pose(c, samples.take(sub), root=root)
+            return retarget(clip_motion(samples), c, frames=sub, joint_map=joint_map, root=root)

@@ -13,6 +13,14 @@ Schema (every key optional unless marked; unknown keys are errors)::
                  strict_weights = false
     [motions]    globs = [...]   procedural = true   root_translation = "drop" | "keep"
                  joint_map = { "CharacterJoint" = "ClipJoint" }
+                 own_clips = false   fps = 30.0
+                     (globs take .bvh, and .fbx / .glb / .gltf files: each FBX take and glTF
+                      animation that moves a node is a clip ``<file id>#<clip>``, see
+                      assets/clips.py; a file with a skeleton and no mesh will do. ``fps``
+                      samples those clips, default each clip's own key rate, else 30; BVH
+                      clips keep their frames. ``own_clips``: every character's own clips are
+                      motions of that character alone, applied to its skeleton without
+                      retargeting; a clip of the character's own file is always applied so)
     [splits.NAME]  characters = "rest" | { first = N } | { last = N } | { names = [...] }
                    motions    = (same rules)
                    max_sources = N   (a named subset: the first N sources; 0 = hold out only, build nothing)
@@ -28,7 +36,9 @@ Schema (every key optional unless marked; unknown keys are errors)::
                  point_dtype = "float32" | "float16"
     [shards]     pairs_per_shard = 64
 
-Splits are resolved in file order; ``"rest"`` takes what earlier splits did not hold out.
+Splits are resolved in file order; ``"rest"`` takes what earlier splits did not hold out. Own
+clips are clips like the others for the split rules (sorted among them by id); a character uses
+the shared clips of its split and its own.
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ import glob
 import hashlib
 import json
 import os
+import sys
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
@@ -55,7 +66,8 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
     "dataset": {"name": ((str,), "dataset"), "seed": ((int,), 0)},
     "characters": {"globs": ((list,), []), "procedural": ((dict,), None), "strict_weights": ((bool,), False)},
     "motions": {"globs": ((list,), []), "procedural": ((bool,), False),
-                "root_translation": ((str,), "drop"), "joint_map": ((dict,), {})},
+                "root_translation": ((str,), "drop"), "joint_map": ((dict,), {}),
+                "own_clips": ((bool,), False), "fps": ((float,), None)},
     "pairs": {"targets_per_source": ((int,), 4), "skinning": ((str,), "lbs"), "source_frames": ((dict,), {}),
               "rest_source_prob": ((float, int), 0.1), "rest_target_prob": ((float, int), 0.1),
               "finger_prob": ((float, int), 0.5), "twist_deg": ((float, int), 0.0),
@@ -162,8 +174,11 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
         raise ConfigError("pairs.targets_per_source and shards.pairs_per_shard must be >= 1")
     if not sec["characters"]["globs"] and sec["characters"]["procedural"] is None:
         raise ConfigError("[characters] needs globs or procedural")
-    if not sec["motions"]["globs"] and not sec["motions"]["procedural"]:
-        raise ConfigError("[motions] needs globs or procedural = true")
+    if not sec["motions"]["globs"] and not sec["motions"]["procedural"] and not sec["motions"]["own_clips"]:
+        raise ConfigError("[motions] needs globs, procedural = true or own_clips = true")
+    fps = sec["motions"]["fps"]
+    if fps is not None and not 0 < fps < float("inf"):
+        raise ConfigError(f"motions.fps must be > 0, got {fps}")
     return Manifest(path=path.resolve(), text_sha256=hashlib.sha256(raw).hexdigest(), **sec)
 
 
@@ -264,6 +279,8 @@ class Plan:
     motion_frames: dict[str, int]
     shards: list[ShardSpec] = field(default_factory=list)
     input_errors: dict[str, str] = field(default_factory=dict)  # id -> reason (unreadable at plan time)
+    clip_owner: dict[str, str] = field(default_factory=dict)  # own clip id -> its character id
+    empty_globs: list[str] = field(default_factory=list)  # "[section] pattern" of globs that matched no input
 
     @property
     def manifest_hash(self) -> str:
@@ -276,7 +293,10 @@ class Plan:
         return [p for sh in self.shards for s in sh.sources for p in s.pairs]
 
 
-def _resolve_globs(base: Path, patterns: list[str], kinds: tuple[str, ...]) -> dict[str, str]:
+def _resolve_globs(base: Path, patterns: list[str], kinds: tuple[str, ...], empty: list[str] | None = None,
+                   section: str = "") -> dict[str, str]:
+    """id -> absolute path of the files the patterns match; a pattern that matches no file of
+    ``kinds`` is appended to ``empty`` (as "[section] 'pattern' ... (where it looked)")."""
     out = {}
     for pat in patterns:
         full = pat if os.path.isabs(pat) else str(base / pat)
@@ -284,14 +304,18 @@ def _resolve_globs(base: Path, patterns: list[str], kinds: tuple[str, ...]) -> d
         # ids are relative to the folder before the first wildcard ("data/**/*.glb" -> "data")
         prefix = full.split("*", 1)[0] if "*" in full else full
         root = Path(prefix) if prefix.endswith(os.sep) else Path(prefix).parent
+        found = 0
         for m in matches:
             if Path(m).suffix.lower() not in kinds or not os.path.isfile(m):
                 continue
+            found += 1
             try:
                 ident = Path(m).resolve().relative_to(root.resolve()).as_posix()
             except ValueError:
                 ident = Path(m).name
             out.setdefault(ident, str(Path(m).resolve()))
+        if not found and empty is not None:
+            empty.append(f"[{section}] glob {pat!r} matched no {'/'.join(kinds)} file (looked for {full})")
     return out
 
 
@@ -345,9 +369,12 @@ def ensure_procedural(manifest: Manifest) -> Path | None:
 def make_plan(manifest: Manifest) -> Plan:
     """Resolve inputs and enumerate every pair and shard, deterministically."""
     from .assets.bvh import read_bvh
+    from .assets.clips import CLIP_EXTENSIONS
 
-    characters = _resolve_globs(manifest.base, manifest.characters["globs"], (".glb", ".gltf", ".fbx"))
-    motions = _resolve_globs(manifest.base, manifest.motions["globs"], (".bvh",))
+    empty: list[str] = []
+    characters = _resolve_globs(manifest.base, manifest.characters["globs"], (".glb", ".gltf", ".fbx"), empty,
+                                "characters")
+    motions = _resolve_globs(manifest.base, manifest.motions["globs"], (".bvh",) + CLIP_EXTENSIONS, empty, "motions")
     folder = ensure_procedural(manifest)
     if folder is not None:
         if manifest.characters["procedural"] is not None:
@@ -356,15 +383,50 @@ def make_plan(manifest: Manifest) -> Plan:
         if manifest.motions["procedural"]:
             for p in sorted((folder / "motions").glob("*.bvh")):
                 motions.setdefault(p.stem, str(p))
-    plan = Plan(manifest, dict(sorted(characters.items())), dict(sorted(motions.items())), {})
-    for ident, path in plan.motions.items():
+    plan = Plan(manifest, dict(sorted(characters.items())), {}, {}, empty_globs=empty)
+    fps = manifest.motions["fps"]
+    for ident, path in sorted(motions.items()):
+        if Path(path).suffix.lower() != ".bvh":
+            _add_clips(plan, ident, path, fps, None)
+            continue
+        plan.motions[ident] = path
         try:
             plan.motion_frames[ident] = read_bvh(path).n_frames
         except Exception as e:  # reported per pair at build time; the plan stays complete
             plan.input_errors[ident] = f"{type(e).__name__}: {e}"
             plan.motion_frames[ident] = 0
+    if manifest.motions["own_clips"]:
+        for cid, path in plan.characters.items():
+            _add_clips(plan, cid, path, fps, cid)
+    plan.motions = dict(sorted(plan.motions.items()))
     _enumerate(plan)
     return plan
+
+
+def _add_clips(plan: Plan, ident: str, path: str, fps: float | None, owner: str | None) -> None:
+    """The clips of a .glb / .gltf / .fbx file as motions ``<ident>#<clip>`` -> ``<path>#<clip>``
+    (own clips of character ``owner`` when given). Clips that move no node are left out (a
+    motion file without any is reported); an unreadable file stays as one id with 0 frames, so
+    that its error is recorded per pair at build time."""
+    from .assets.clips import read_clip_file
+
+    try:
+        clips = [c for c in read_clip_file(path).clips if c.keys]
+        entries = [(f"{ident}#{c.ident}", f"{path}#{c.ident}", c.n_frames(fps)) for c in clips]
+    except Exception as e:
+        plan.input_errors[ident] = f"{type(e).__name__}: {e}"
+        entries = [(ident, path, 0)]
+    else:
+        if not entries and owner is None:
+            plan.input_errors[ident] = "no clip in the file moves a node (not a motion)"
+    for mid, value, n in entries:
+        if mid in plan.motions:  # already a shared clip ([motions] globs): not an own clip
+            if plan.motions[mid] != value:
+                raise ConfigError(f"motion id {mid!r} names two inputs: {plan.motions[mid]} and {value}")
+            continue
+        plan.motions[mid], plan.motion_frames[mid] = value, n
+        if owner is not None:
+            plan.clip_owner[mid] = owner
 
 
 def _explicit_sources(plan: Plan, entries: list) -> list[SourceSpec]:
@@ -427,7 +489,8 @@ def _enumerate(plan: Plan) -> None:
         taken_m.update(clips)
         sources: list[SourceSpec] = []
         for c in chars:
-            for clip in clips:
+            mine = [x for x in clips if plan.clip_owner.get(x, c) == c]  # shared clips and c's own
+            for clip in mine:
                 n = plan.motion_frames[clip]
                 rng = derive_rng(seed, "frames", c, clip)
                 # a broken clip still yields one source so its failure is recorded per pair
@@ -435,7 +498,7 @@ def _enumerate(plan: Plan) -> None:
                 for f in frames:
                     rng = derive_rng(seed, "source", c, clip, f)
                     src = PoseRef("rest", -1) if rng.random() < pairs_cfg["rest_source_prob"] else PoseRef(clip, int(f))
-                    sources.append(_targets(split, c, src, clips, plan, rng, pairs_cfg))
+                    sources.append(_targets(split, c, src, mine, plan, rng, pairs_cfg))
         # a source appears once per split even when several clips drew the rest pose
         seen, unique = set(), []
         for s in sources:
@@ -477,11 +540,24 @@ def estimate_pair_bytes(geometry: dict, n_joints: int = 67) -> int:
     return n * per_point + a * (4 + 3 * item) + c * 4 * item + n_joints * (6 + 6 + 1 + 16) * 4 + 512
 
 
+def check_inputs(plan: Plan) -> None:
+    """Warn on stderr about each glob that matched no file; a ``ConfigError`` naming them when
+    the manifest found no character or no motion at all (nothing could be built)."""
+    for g in plan.empty_globs:
+        print(f"warning: {g}", file=sys.stderr)
+    missing = [what for what, found in (("character", plan.characters), ("motion", plan.motions)) if not found]
+    if missing:
+        why = "; ".join(plan.empty_globs) or "the files found hold no clip that moves a node"
+        raise ConfigError(f"no input: found no {' and no '.join(missing)}: {why}")
+
+
 def cmd_plan(args) -> int:
     plan = make_plan(load_manifest(args.manifest))
+    check_inputs(plan)
     m = plan.manifest
     print(f"manifest {m.path} (dataset {m.dataset['name']!r}, seed {m.seed})")
-    print(f"  characters: {len(plan.characters)}   motions: {len(plan.motions)}")
+    own = f" ({len(plan.clip_owner)} own clips)" if plan.clip_owner else ""
+    print(f"  characters: {len(plan.characters)}   motions: {len(plan.motions)}{own}")
     for ident, reason in plan.input_errors.items():
         print(f"  unreadable input {ident}: {reason}")
     per_pair = estimate_pair_bytes(m.geometry)

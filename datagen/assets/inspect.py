@@ -1,9 +1,12 @@
 """``datagen inspect PATH [--json]``: describe a character or motion file.
 
 Characters (.glb, .gltf, .fbx): vertex / face / joint counts, naming convention, weight
-statistics, bind vs scene-graph rest difference, units. Motions (.bvh): joints (End Sites
-excluded), frames, frame time, rotation orders. ``--json`` prints exactly one JSON object with
-``kind`` = "character" or "motion". A bad file raises an ``AssetError`` (the CLI prints one line).
+statistics, bind vs scene-graph rest difference, units, and the file's animation clips (name,
+duration, keys, joints; ``assets/clips.py``). Motions (.bvh): joints (End Sites excluded),
+frames, frame time, rotation orders; a .glb / .gltf / .fbx file with clips but no skinned mesh
+(a skeleton-only download) is a motion with its clips. ``--json`` prints exactly one JSON
+object with ``kind`` = "character" or "motion". A bad file raises an ``AssetError`` (the CLI
+prints one line).
 """
 
 from __future__ import annotations
@@ -15,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import AssetFormatError, DatagenError, UnsupportedAssetError
+from ..constants import CLIP_FPS
+from ..errors import AssetError, AssetFormatError, DatagenError, SkinError, UnsupportedAssetError
 from .loader import CHARACTER_EXTENSIONS, load_character
 
 
@@ -44,7 +48,32 @@ def describe_character(path: str) -> dict:
         "unit_meters": float(c.unit_meters),
         "up_axis": c.up_axis,
         "report": c.report,
+        **_clips(path),
     }
+
+
+def _clips(path: str) -> dict:
+    """``{"clips": [...]}`` of a .glb / .gltf / .fbx file, or ``{"clips": [], "clips_error": ...}``."""
+    from .clips import read_clip_file
+
+    try:
+        f = read_clip_file(path)
+    except AssetError as e:
+        return {"clips": [], "clips_error": e.reason}
+    return {"clips": [{"index": c.index, "name": c.name, "id": c.ident, "start_s": c.start, "end_s": c.end,
+                       "duration_s": c.duration, "keys": c.keys, "joints": c.joints, "key_rate": c.key_rate,
+                       "frames": c.n_frames(), "ignored_channels": c.ignored} for c in f.clips],
+            "skeleton_joints": len(f.joint_names)}
+
+
+def describe_clip_file(path: str, why: str) -> dict:
+    """Summary of a .glb / .gltf / .fbx file that is no character (``why``) but holds clips."""
+    from .clips import read_clip_file
+
+    f = read_clip_file(path)
+    return {"kind": "motion", "path": os.fspath(path), "name": Path(path).stem, "sha256": f.sha256,
+            "format": f.format, "joints": len(f.joint_names), "joint_names": list(f.joint_names),
+            "not_a_character": why, **_clips(path)}
 
 
 def _rotation_order(channels: tuple[str, ...]) -> str:
@@ -83,14 +112,38 @@ def describe(path: str) -> dict:
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no such file")
     try:
-        return describe_motion(path) if ext == ".bvh" else describe_character(path)
+        if ext == ".bvh":
+            return describe_motion(path)
+        try:
+            return describe_character(path)
+        except SkinError as e:  # no skinned mesh: a skeleton with clips is still a motion source
+            d = describe_clip_file(path, e.reason)
+            if not d["clips"]:
+                raise e from None
+            return d
     except (DatagenError, OSError):
         raise
     except Exception as e:  # a malformed file must not show a traceback
         raise AssetFormatError(path, f"could not read the file ({type(e).__name__}: {e})") from e
 
 
+def _clip_lines(d: dict) -> list[str]:
+    if d.get("clips_error"):
+        return [f"  clips: unreadable ({d['clips_error']})"]
+    lines = [f"  clips: {len(d['clips'])}" + (f" (skeleton of {d['skeleton_joints']} joints)" if d["clips"] else "")]
+    for c in d["clips"]:
+        rate = f"{c['key_rate']:g} fps" if c["key_rate"] else f"{CLIP_FPS:g} fps (default)"
+        ign = "".join(f", {n} {k} channel(s) ignored" for k, n in c["ignored_channels"].items())
+        label = "" if c["id"] == c["name"] else f" ({c['name'] or 'unnamed'})"
+        lines.append(f"    #{c['id']}{label}: {c['duration_s']:.4g} s ({c['start_s']:g}..{c['end_s']:g}), {c['keys']} keys, "
+                     f"{c['joints']} joints animated, {c['frames']} frames at {rate}{ign}")
+    return lines
+
+
 def _text(d: dict) -> str:
+    if d["kind"] == "motion" and "clips" in d:
+        return "\n".join([f"{d['path']}: motion ({d['format']}, {d['joints']} joints; not a character: "
+                          f"{d['not_a_character']})"] + _clip_lines(d))
     if d["kind"] == "motion":
         orders = ", ".join(f"{o} x{n}" for o, n in d["channel_orders"].items())
         return (f"{d['path']}: motion, {d['joints']} joints (+{d['end_sites']} End Sites), {d['frames']} frames, "
@@ -107,7 +160,7 @@ def _text(d: dict) -> str:
         f"  units: {d['unit_meters']:g} m per unit, up {d['up_axis']}, bbox {np.round(d['bbox_min'], 4).tolist()} .. "
         f"{np.round(d['bbox_max'], 4).tolist()}",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines + _clip_lines(d))
 
 
 def _jsonable(x):

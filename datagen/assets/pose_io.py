@@ -118,11 +118,60 @@ def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
     mesh.export(path)
 
 
+def motion_pose(character, ref: str, frame: int | None = None, time: float | None = None) -> tuple[Pose, str]:
+    """One pose of clip ``ref`` (``FILE`` or ``FILE#CLIP``: BVH, glTF animation, FBX take) on
+    ``character`` at ``frame`` (default 0) or ``time`` (the clip's own seconds, evaluated with
+    its interpolation; BVH: slerp between frames) -> (Pose for ``rest="bind"``, description).
+
+    The character's own clip (same file bytes) applies directly with its own placement; any
+    other clip is retargeted (root translation dropped). Out-of-range frames or times are
+    ``ConfigError``s.
+    """
+    from ..constants import KEY_TIME_TOL
+    from .bvh import read_bvh
+    from .clips import clip_motion, clip_pose, find_clip, is_clip_file, motion_at_times, read_clip_file, sample_clip, \
+        split_clip_ref
+    from .retarget import retarget
+
+    path, selector = split_clip_ref(ref)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"--motion {ref}: no such file")
+    if not is_clip_file(path):
+        if selector is not None:
+            raise ConfigError(f"--motion {ref}: a BVH file holds one clip; name the file alone")
+        motion = read_bvh(path)
+        if time is not None:
+            last = (motion.n_frames - 1) * motion.frame_time
+            if not -KEY_TIME_TOL <= time <= last + KEY_TIME_TOL:
+                raise ConfigError(f"--time {time:g}: {ref} spans 0..{last:g} s")
+            return retarget(motion_at_times(motion, [time]), character, frames=[0]), f"{ref} at {time:g} s"
+        frame = 0 if frame is None else frame
+        if not 0 <= frame < motion.n_frames:
+            raise ConfigError(f"--frame {frame}: {ref} has frames 0..{motion.n_frames - 1}")
+        return retarget(motion, character, frames=[frame]), f"{ref} frame {frame}"
+    info = find_clip(read_clip_file(path).clips, selector, path)
+    name = f"{Path(path).name}#{info.ident}"
+    if time is None:
+        frame, n = 0 if frame is None else frame, info.n_frames()
+        if not 0 <= frame < n:
+            raise ConfigError(f"--frame {frame}: {name} has frames 0..{n - 1} at {info.rate():g} fps")
+        times, what = info.frame_times([frame]), f"{name} frame {frame}"
+    else:
+        if not info.start - KEY_TIME_TOL <= time <= info.end + KEY_TIME_TOL:
+            raise ConfigError(f"--time {time:g}: {name} spans {info.start:g}..{info.end:g} s")
+        times, what = np.array([time]), f"{name} at {time:g} s"
+    samples = sample_clip(path, str(info.index), times=times)
+    if samples.file.sha256 == character.sha256:
+        return clip_pose(character, samples), what + " (own clip)"
+    return retarget(clip_motion(samples), character, frames=[0]), what + " (retargeted)"
+
+
 def cmd_pose(args) -> int:
-    """``datagen pose CHARACTER (--motion BVH --frame N | --pose POSE.json) [--skinning lbs|dqs] -o OUT``.
+    """``datagen pose CHARACTER (--motion FILE[#CLIP] [--frame N | --time S] | --pose POSE.json)
+    [--skinning lbs|dqs] -o OUT``.
 
     Writes the posed mesh in the character's merged vertex order and world coordinates
-    (glTF: scene world space, Y up, file units).
+    (glTF: scene world space, Y up, file units). ``--pose`` also takes the JSON inline.
     """
     from ..geometry.skinning import character_pose_globals, dqs, lbs, skin_matrices
     from .loader import load_character
@@ -132,16 +181,19 @@ def cmd_pose(args) -> int:
         raise ConfigError(f"-o {args.out!r}: expected a file ending in {', '.join(MESH_EXTENSIONS)}")
     character = load_character(args.character)
     if args.pose is not None:
-        pose = read_pose_json(args.pose, character)
-        rest = "scene"
+        if args.frame is not None or args.time is not None:
+            raise ConfigError("--frame and --time go with --motion, not --pose")
+        if args.pose.lstrip().startswith("{"):
+            try:
+                data = json.loads(args.pose, parse_constant=_reject_constant)
+            except ValueError as e:
+                raise ConfigError(f"--pose: inline JSON does not parse: {e}") from None
+            pose = parse_pose(data, character, "--pose")
+        else:
+            pose = read_pose_json(args.pose, character)
+        rest, what = "scene", "pose file"
     else:
-        from .bvh import read_bvh
-        from .retarget import retarget
-
-        motion = read_bvh(args.motion)
-        if not 0 <= args.frame < motion.n_frames:
-            raise ConfigError(f"--frame {args.frame}: {args.motion} has frames 0..{motion.n_frames - 1}")
-        pose = retarget(motion, character, frames=[args.frame])
+        pose, what = motion_pose(character, args.motion, args.frame, args.time)
         rest = "bind"
     mats = skin_matrices(character_pose_globals(character, pose, rest=rest), character.inverse_bind)[0]
     skin = {"lbs": lbs, "dqs": dqs}[args.skinning]
@@ -151,5 +203,5 @@ def cmd_pose(args) -> int:
         raise AssetError(character.source, "skinning produced non-finite vertices")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_mesh(out, verts, character.faces, nrm)
-    print(f"wrote {out} ({len(verts)} vertices, {len(character.faces)} faces, {args.skinning})", file=sys.stderr)
+    print(f"wrote {out} ({len(verts)} vertices, {len(character.faces)} faces, {args.skinning}; {what})", file=sys.stderr)
     return 0

@@ -182,7 +182,7 @@ def make_tasks(plan, out_dir: str, pair_timeout: float) -> list[ShardTask]:
 
 
 def cmd_build(args) -> int:
-    from ..manifest import load_manifest, make_plan
+    from ..manifest import check_inputs, load_manifest, make_plan
     from .progress import Progress, summary_table
 
     if args.jobs < 1:
@@ -192,6 +192,7 @@ def cmd_build(args) -> int:
     if args.scheduler and args.backend != "dask":
         raise ConfigError("--scheduler needs --backend dask")
     plan = make_plan(load_manifest(args.manifest))
+    check_inputs(plan)
     return build(plan, Path(args.out), jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
                  pair_timeout=args.pair_timeout, force=args.force, quiet=args.quiet,
                  progress_cls=Progress, summary=summary_table)
