@@ -393,3 +393,97 @@ def test_characters_listed_with_clips_in_inspect():
     assert d["kind"] == "character" and [c["id"] for c in d["clips"]] == ["Survey", "Walk", "Run"]
     assert d["clips"][0]["keys"] == 83 and d["clips"][0]["key_rate"] == 24.0 and d["clips"][0]["joints"] == 20
     assert describe(str(realdata_file("bitmoji.glb")))["clips"] == []
+
+
+# --- clips in manifests -------------------------------------------------------------------------------
+def _manifest(tmp_path, body: str):
+    p = tmp_path / "m.toml"
+    p.write_text(body + "\n[geometry]\nn_points = 512\nn_anchors = 64\nn_completion = 32\n")
+    from datagen.manifest import load_manifest, make_plan
+
+    return make_plan(load_manifest(p))
+
+
+def test_own_clips_belong_to_their_character_and_follow_the_split_rules(tmp_path):
+    fox, xbot = realdata_file("Fox.glb"), realdata_file("Xbot.glb")
+    bvh = realdata_file("mixamo_test_freebvh.bvh")
+    plan = _manifest(tmp_path, f"""
+[characters]
+globs = ["{fox}", "{xbot}"]
+[motions]
+globs = ["{bvh}"]
+own_clips = true
+fps = 10.0
+[splits.test]
+characters = {{ names = ["Fox.glb"] }}
+motions = {{ names = ["Fox.glb#Run", "Xbot.glb#walk"] }}
+[splits.train]
+characters = "rest"
+motions = "rest"
+[pairs]
+targets_per_source = 3
+source_frames = {{ mode = "stride", count = 2, stride = 5 }}
+""")
+    assert plan.clip_owner["Fox.glb#Survey"] == "Fox.glb" and plan.clip_owner["Xbot.glb#walk"] == "Xbot.glb"
+    assert "mixamo_test_freebvh.bvh" in plan.motions and "mixamo_test_freebvh.bvh" not in plan.clip_owner
+    assert plan.motions["Fox.glb#Walk"] == f"{fox}#Walk"
+    assert plan.motion_frames["Fox.glb#Survey"] == 35  # 3.417 s at 10 fps
+    assert plan.motion_frames["mixamo_test_freebvh.bvh"] == 69  # BVH clips keep their own frames
+    for p in plan.pairs():
+        for ref in (p.source, p.target):
+            if ref.motion in plan.clip_owner:
+                assert plan.clip_owner[ref.motion] == p.character, p.pair_id
+            held_out = ref.motion in ("Fox.glb#Run", "Xbot.glb#walk")
+            assert held_out == (p.split == "test") or ref.motion == "rest", p.pair_id
+    sources = {(p.split, p.character, p.source.motion) for p in plan.pairs()}
+    assert {s for s in sources if s[2] != "rest"} == {("test", "Fox.glb", "Fox.glb#Run")} | {
+        ("train", "Xbot.glb", m) for m in plan.motions if m.startswith("Xbot.glb#") and m != "Xbot.glb#walk"} | {
+        ("train", "Xbot.glb", "mixamo_test_freebvh.bvh")}
+
+
+def test_clip_files_in_motion_globs_and_their_errors(tmp_path):
+    g = animated(("walk", "run", "b", "c"))
+    g.glb(tmp_path / "strip.glb")
+    bad = animated(("walk", "run", "b", "c"))
+    bad.doc["animations"][0]["samplers"][0]["input"] = bad.add(np.array([[1.0], [0.0], [2.0]], np.float32), 5126,
+                                                                "SCALAR")
+    bad.glb(tmp_path / "bad.glb")
+    still = Gltf()
+    still.glb(tmp_path / "still.glb")
+    plan = _manifest(tmp_path, f"""
+[characters]
+globs = ["{realdata_file('Fox.glb')}"]
+[motions]
+globs = ["{tmp_path}/*.glb"]
+""")
+    assert {"strip.glb#walk", "strip.glb#run", "strip.glb#b", "strip.glb#c"} <= set(plan.motions)
+    assert "key times decrease" in plan.input_errors["bad.glb"] and plan.motion_frames["bad.glb"] == 0
+    assert "still.glb" not in plan.motions and "no clip" in plan.input_errors["still.glb"]
+    assert not plan.clip_owner
+
+
+def test_build_with_own_clips_only(tmp_path):
+    """A quadruped with no usable shared clip yields pairs from its own clips, posed as the file shows."""
+    import pyarrow.parquet as pq
+
+    from datagen.executors.base import build
+
+    fox = realdata_file("Fox.glb")
+    plan = _manifest(tmp_path, f"""
+[characters]
+globs = ["{fox}"]
+[motions]
+own_clips = true
+[splits.train]
+motions = {{ names = ["Fox.glb#Walk"] }}
+[pairs]
+targets_per_source = 1
+rest_source_prob = 0.0
+rest_target_prob = 0.0
+finger_prob = 0.0
+source_frames = {{ mode = "stride", count = 2, stride = 9 }}
+""")
+    assert len(plan.pairs()) == 2
+    assert build(plan, tmp_path / "out") == 0
+    table = pq.read_table(tmp_path / "out" / "train" / "shard-00000.parquet")
+    assert table.num_rows == 2 and set(table.column("source_motion").to_pylist()) == {"Fox.glb#Walk"}

@@ -111,3 +111,34 @@ def test_explicit_pairs_are_checked(tmp_path, monkeypatch):
         make_plan(load_manifest(write(tmp_path, BASE + f"[pairs]\nexplicit = [{bad}]\n", "bad.toml")))
     with pytest.raises(ConfigError, match=r"pairs.explicit\[0\] must be"):
         make_plan(load_manifest(write(tmp_path, BASE + "[pairs]\nexplicit = [{ pair_id = \"x\" }]\n", "b2.toml")))
+
+
+def test_globs_that_match_nothing_warn_and_no_input_exits_1(tmp_path, capsys):
+    from datagen.cli import main
+
+    (tmp_path / "data").mkdir()
+    m = write(tmp_path, """
+[characters]
+globs = ["data/**/*.glb", "data/**/*.fbx"]
+[motions]
+globs = ["data/motions/**/*.bvh"]
+""")
+    assert main(["plan", str(m)]) == 1
+    err = capsys.readouterr().err
+    for g in ("'data/**/*.glb'", "'data/**/*.fbx'", "'data/motions/**/*.bvh'"):
+        assert f"warning: [" in err and g in err, err
+    assert "error: no input: found no character and no motion" in err and str(tmp_path / "data") in err
+    assert main(["build", str(m), "--out", str(tmp_path / "out")]) == 1
+    assert "no input" in capsys.readouterr().err and not (tmp_path / "out").exists()
+    # one glob empty, the others not: a warning, and the plan goes on
+    (tmp_path / "data" / "c.bvh").write_text("not a bvh")
+    m2 = write(tmp_path, """
+[characters]
+procedural = { count = 1, seed = 0 }
+globs = ["data/**/*.glb"]
+[motions]
+globs = ["data/*.bvh"]
+""", "m2.toml")
+    assert main(["plan", str(m2)]) == 0
+    out = capsys.readouterr()
+    assert "warning: [characters] glob 'data/**/*.glb' matched no" in out.err and "unreadable input c.bvh" in out.out
