@@ -157,3 +157,66 @@ def test_pose_command_from_motion(tmp_path, capsys):
     assert np.abs(v - rest).max() > 1e-3 * np.linalg.norm(np.ptp(rest, axis=0))  # frame 40 is not the bind pose
     assert main(["pose", str(char), "--motion", str(bvh), "--frame", "100000", "-o", str(out)]) == 1
     assert "--frame 100000" in capsys.readouterr().err
+
+
+def _anim_entry(file: str, clip: str):
+    index = ORACLE / "anim" / "index.json"
+    if not index.exists():
+        pytest.skip(reason="../shared/oracle/anim is absent (Blender references)")
+    for e in json.loads(index.read_text()):
+        if e["file"] == file and e["clip"] == clip:
+            return e
+    pytest.skip(reason=f"../shared/oracle/anim has no {file} {clip}")
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+def test_pose_command_own_clip_at_a_time_matches_blender(tmp_path, method):
+    e = _anim_entry("Fox.glb", "Walk")
+    char = CHARACTERS / "Fox.glb"
+    ref = np.load(ORACLE / "anim" / e["npz"])
+    out = tmp_path / "fox.npz"
+    i = 2
+    assert main(["pose", str(char), "--motion", f"{char}#Walk", "--time", repr(e["times"][i]),
+                 "--skinning", method, "-o", str(out)]) == 0
+    got = np.load(out)["vertices"]
+    assert np.abs(got - ref[e["keys"][method]][i]).max() <= 1e-5 * e["bbox_diagonal"][i]
+    # the same key as a frame of the clip's own 24 fps, and by index
+    assert main(["pose", str(char), "--motion", f"{char}#1", "--frame", str(round(e["frames"][i])),
+                 "--skinning", method, "-o", str(tmp_path / "f.npz")]) == 0
+    assert np.allclose(np.load(tmp_path / "f.npz")["vertices"], got, atol=1e-6 * e["bbox_diagonal"][i])
+
+
+def test_pose_command_clip_errors_and_inline_rest_pose(tmp_path, capsys):
+    char = CHARACTERS / "Fox.glb"
+    if not char.exists():
+        pytest.skip(reason="../shared/realdata lacks Fox.glb")
+    out = str(tmp_path / "x.npz")
+    assert main(["pose", str(char), "--motion", f"{char}#Gallop", "-o", out]) == 2
+    assert "no clip 'Gallop'; the file has 3 clip(s): #Survey, #Walk, #Run" in capsys.readouterr().err
+    assert main(["pose", str(char), "--motion", f"{char}#Walk", "--time", "5", "-o", out]) == 1
+    assert "--time 5: Fox.glb#Walk spans 0..0.708333 s" in capsys.readouterr().err
+    assert main(["pose", str(char), "--motion", f"{char}#Walk", "--frame", "18", "-o", out]) == 1
+    assert "has frames 0..17 at 24 fps" in capsys.readouterr().err
+    assert main(["pose", str(char), "--pose", "{}", "--frame", "3", "-o", out]) == 1
+    assert main(["pose", str(char), "--pose", "{}", "-o", out]) == 0
+    from datagen.assets.loader import load_character
+
+    c = load_character(char)  # the Fox's scene-graph rest is its bind pose
+    assert np.abs(np.load(out)["vertices"] - c.vertices).max() <= 1e-6 * np.linalg.norm(np.ptp(c.vertices, axis=0))
+
+
+@needs_retarget
+def test_pose_command_bvh_at_a_time_interpolates_frames(tmp_path):
+    char, bvh = CHARACTERS / "delfem2_rig_transfer_from_bvh.glb", MOTIONS / "cmu_walk_delfem2.bvh"
+    if not (char.exists() and bvh.exists()):
+        pytest.skip(reason="../shared/realdata lacks delfem2_rig_transfer_from_bvh.glb or cmu_walk_delfem2.bvh")
+    from datagen.assets.bvh import read_bvh
+
+    ft = read_bvh(bvh).frame_time
+    a, b, mid = (tmp_path / f"{n}.npz" for n in "abm")
+    assert main(["pose", str(char), "--motion", str(bvh), "--frame", "40", "-o", str(a)]) == 0
+    assert main(["pose", str(char), "--motion", str(bvh), "--time", repr(40 * ft), "-o", str(b)]) == 0
+    assert np.allclose(np.load(a)["vertices"], np.load(b)["vertices"], atol=1e-9)
+    assert main(["pose", str(char), "--motion", str(bvh), "--time", repr(40.5 * ft), "-o", str(mid)]) == 0
+    va, vm = np.load(a)["vertices"], np.load(mid)["vertices"]
+    assert 0 < np.abs(vm - va).max() < 0.05 * np.linalg.norm(np.ptp(va, axis=0))
