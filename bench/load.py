@@ -1,5 +1,7 @@
 """Loader speed, side by side: full character load vs trimesh's mesh-only load, FBX load, BVH
-parse + FK vs the ``bvh`` PyPI package's parse alone. Writes the "load" section of RESULTS.md.
+parse + FK vs the ``bvh`` PyPI package's parse alone, and animation clips (FBX take load +
+evaluation, glTF animation sampling) per frame against the BVH path (parse + FK per frame).
+Writes the "load" section of RESULTS.md.
 
     python bench/load.py [--repeat 5]
 """
@@ -8,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import statistics
 import sys
 import time
@@ -76,9 +79,67 @@ def main() -> int:
                         f"{t['bvh'] / t['ours']:.1f}x faster (target >= 2x) |")
     else:
         rows.append("| BVH parse + FK | datagen.assets.bvh not available | - | - |")
-    body = "\n".join(rows) + f"\n\nMedian of {args.repeat} alternating runs after one warm-up run each."
+    clip_rows = clips(args.repeat)
+    body = "\n".join(rows) + f"\n\nMedian of {args.repeat} alternating runs after one warm-up run each.\n\n" + clip_rows
     write_section("load", body, "python bench/load.py")
     return 0
+
+
+def cpu_seconds(fn) -> float:
+    """CPU seconds (user + system, this process and its child processes) of one call of ``fn``."""
+    a = os.times()
+    fn()
+    b = os.times()
+    return sum(getattr(b, k) - getattr(a, k) for k in ("user", "system", "children_user", "children_system"))
+
+
+def clips(repeat: int) -> str:
+    """Per-frame cost of FBX takes and glTF animations vs the BVH path, in CPU time (children
+    included: the FBX child process), medians of alternating runs."""
+    from datagen.assets.bvh import global_transforms, read_bvh
+    from datagen.assets.clips import find_clip, read_clip_file, sample_clip
+
+    chars, motions = SHARED / "characters", SHARED / "motions"
+    cases = []  # (label, path, clip, frames, joints, fixed fn, all-frames fn)
+    for name, clip in (("Samba_Dancing.fbx", "mixamo.com"), ("Xbot.glb", "idle")):
+        path = chars / name
+        info = find_clip(read_clip_file(path).clips, clip, path)
+        n, k = info.n_frames(), len(read_clip_file(path).joint_names)
+        cases.append((f"{name}#{clip}", n, k, lambda p=path, c=clip: sample_clip(p, c, frames=[0]),
+                      lambda p=path, c=clip, n=n: sample_clip(p, c, frames=list(range(n)))))
+    for name in ("mixamo_test_freebvh.bvh", "cmu_01_01.bvh"):
+        path = motions / name
+        m = read_bvh(path)
+        cases.append((name, m.n_frames, m.n_joints, None, lambda p=path: global_transforms(read_bvh(p))))
+    fns = {}
+    for label, n, k, one, every in cases:
+        if one is not None:
+            fns[label, "one"] = one
+        fns[label, "all"] = every
+    for fn in fns.values():
+        fn()
+    times = {key: [] for key in fns}
+    for _ in range(repeat):
+        for key, fn in fns.items():
+            times[key].append(cpu_seconds(fn))
+    med = {key: statistics.median(v) for key, v in times.items()}
+    rows = ["| clip | frames x joints | fixed cost (load, one frame) | per frame | per joint-frame | "
+            "per joint-frame vs BVH (cmu_01_01.bvh) |", "|---|---|---|---|---|---|"]
+    per = {}
+    for label, n, k, one, _ in cases:
+        fixed = med[label, "one"] if one is not None else 0.0
+        per[label] = (med[label, "all"] - fixed) / max(n - (one is not None), 1)
+    ref = per["cmu_01_01.bvh"] / [c[2] for c in cases if c[0] == "cmu_01_01.bvh"][0]
+    for label, n, k, one, _ in cases:
+        what = "sample_clip (ufbx evaluate_scene in the child)" if label.endswith("mixamo.com") else (
+            "sample_clip (own glTF decoder)" if "#" in label else "read_bvh + FK (parse included)")
+        fixed = f"{med[label, 'one'] * 1e3:.0f} ms" if one is not None else "- (all in the per-frame cost)"
+        rows.append(f"| {label}: {what} | {n} x {k} | {fixed} | {per[label] * 1e6:.0f} us | "
+                    f"{per[label] / k * 1e6:.2f} us | {per[label] / k / ref:.1f}x |")
+    return ("Animation clips, CPU seconds (this process and its children), median of "
+            f"{repeat} alternating runs; per frame = (all frames - one frame) / (frames - 1), BVH: "
+            "parse + FK of the whole file / frames. The machine is shared by other sessions: compare "
+            "ratios, not absolute times.\n\n" + "\n".join(rows))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,10 @@ Schema (every key optional unless marked; unknown keys are errors)::
                       samples those clips, default each clip's own key rate, else 30; BVH
                       clips keep their frames. ``own_clips``: every character's own clips are
                       motions of that character alone, applied to its skeleton without
-                      retargeting; a clip of the character's own file is always applied so)
+                      retargeting (a clip of the character's own file always is), and a
+                      character's own clips and its other clips form two pools: a source's
+                      targets come from its clip's pool, so a rig no other clip can drive
+                      still gets all its pairs)
     [splits.NAME]  characters = "rest" | { first = N } | { last = N } | { names = [...] }
                    motions    = (same rules)
                    max_sources = N   (a named subset: the first N sources; 0 = hold out only, build nothing)
@@ -480,6 +483,14 @@ def _enumerate(plan: Plan) -> None:
     pairs_cfg = m.pairs
     fr = pairs_cfg["source_frames"]
     char_ids, clip_ids = list(plan.characters), list(plan.motions)
+    own: dict[str, set[str]] = {}  # character -> the clips of its own file (own_clips only)
+    if m.motions["own_clips"]:
+        from .assets.clips import split_clip_ref
+
+        by_file: dict[str, set[str]] = {}
+        for mid, ref in plan.motions.items():
+            by_file.setdefault(split_clip_ref(ref)[0], set()).add(mid)
+        own = {c: by_file.get(path, set()) for c, path in plan.characters.items()}
     taken_c: set[str] = set()
     taken_m: set[str] = set()
     for split, rule in m.splits.items():
@@ -490,7 +501,10 @@ def _enumerate(plan: Plan) -> None:
         sources: list[SourceSpec] = []
         for c in chars:
             mine = [x for x in clips if plan.clip_owner.get(x, c) == c]  # shared clips and c's own
+            own_c = own.get(c, set())
+            pools = {True: [x for x in mine if x in own_c], False: [x for x in mine if x not in own_c]}
             for clip in mine:
+                pool = pools[clip in own_c]  # targets from the source clip's pool
                 n = plan.motion_frames[clip]
                 rng = derive_rng(seed, "frames", c, clip)
                 # a broken clip still yields one source so its failure is recorded per pair
@@ -498,7 +512,7 @@ def _enumerate(plan: Plan) -> None:
                 for f in frames:
                     rng = derive_rng(seed, "source", c, clip, f)
                     src = PoseRef("rest", -1) if rng.random() < pairs_cfg["rest_source_prob"] else PoseRef(clip, int(f))
-                    sources.append(_targets(split, c, src, mine, plan, rng, pairs_cfg))
+                    sources.append(_targets(split, c, src, pool, plan, rng, pairs_cfg))
         # a source appears once per split even when several clips drew the rest pose
         seen, unique = set(), []
         for s in sources:

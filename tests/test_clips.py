@@ -435,6 +435,8 @@ source_frames = {{ mode = "stride", count = 2, stride = 5 }}
                 assert plan.clip_owner[ref.motion] == p.character, p.pair_id
             held_out = ref.motion in ("Fox.glb#Run", "Xbot.glb#walk")
             assert held_out == (p.split == "test") or ref.motion == "rest", p.pair_id
+        if "rest" not in (p.source.motion, p.target.motion):  # targets come from the source clip's pool
+            assert (p.source.motion in plan.clip_owner) == (p.target.motion in plan.clip_owner), p.pair_id
     sources = {(p.split, p.character, p.source.motion) for p in plan.pairs()}
     assert {s for s in sources if s[2] != "rest"} == {("test", "Fox.glb", "Fox.glb#Run")} | {
         ("train", "Xbot.glb", m) for m in plan.motions if m.startswith("Xbot.glb#") and m != "Xbot.glb#walk"} | {
