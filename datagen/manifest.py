@@ -283,7 +283,7 @@ class Plan:
     shards: list[ShardSpec] = field(default_factory=list)
     input_errors: dict[str, str] = field(default_factory=dict)  # id -> reason (unreadable at plan time)
     clip_owner: dict[str, str] = field(default_factory=dict)  # own clip id -> its character id
-    empty_globs: list[str] = field(default_factory=list)  # "[section] pattern" of globs that matched no input
+    empty_globs: list[tuple[str, str, str]] = field(default_factory=list)  # (section, glob, where) matching no input
 
     @property
     def manifest_hash(self) -> str:
@@ -296,10 +296,10 @@ class Plan:
         return [p for sh in self.shards for s in sh.sources for p in s.pairs]
 
 
-def _resolve_globs(base: Path, patterns: list[str], kinds: tuple[str, ...], empty: list[str] | None = None,
+def _resolve_globs(base: Path, patterns: list[str], kinds: tuple[str, ...], empty: list | None = None,
                    section: str = "") -> dict[str, str]:
     """id -> absolute path of the files the patterns match; a pattern that matches no file of
-    ``kinds`` is appended to ``empty`` (as "[section] 'pattern' ... (where it looked)")."""
+    ``kinds`` is appended to ``empty`` as (section, pattern, the absolute pattern it tried)."""
     out = {}
     for pat in patterns:
         full = pat if os.path.isabs(pat) else str(base / pat)
@@ -318,7 +318,7 @@ def _resolve_globs(base: Path, patterns: list[str], kinds: tuple[str, ...], empt
                 ident = Path(m).name
             out.setdefault(ident, str(Path(m).resolve()))
         if not found and empty is not None:
-            empty.append(f"[{section}] glob {pat!r} matched no {'/'.join(kinds)} file (looked for {full})")
+            empty.append((section, pat, os.path.normpath(full)))
     return out
 
 
@@ -374,7 +374,7 @@ def make_plan(manifest: Manifest) -> Plan:
     from .assets.bvh import read_bvh
     from .assets.clips import CLIP_EXTENSIONS
 
-    empty: list[str] = []
+    empty: list[tuple[str, str, str]] = []
     characters = _resolve_globs(manifest.base, manifest.characters["globs"], (".glb", ".gltf", ".fbx"), empty,
                                 "characters")
     motions = _resolve_globs(manifest.base, manifest.motions["globs"], (".bvh",) + CLIP_EXTENSIONS, empty, "motions")
@@ -557,12 +557,13 @@ def estimate_pair_bytes(geometry: dict, n_joints: int = 67) -> int:
 def check_inputs(plan: Plan) -> None:
     """Warn on stderr about each glob that matched no file; a ``ConfigError`` naming them when
     the manifest found no character or no motion at all (nothing could be built)."""
-    for g in plan.empty_globs:
-        print(f"warning: {g}", file=sys.stderr)
+    for section, pattern, where in plan.empty_globs:
+        print(f"warning: [{section}] glob {pattern!r} matched no file (looked for {where})", file=sys.stderr)
     missing = [what for what, found in (("character", plan.characters), ("motion", plan.motions)) if not found]
     if missing:
-        why = "; ".join(plan.empty_globs) or "the files found hold no clip that moves a node"
-        raise ConfigError(f"no input: found no {' and no '.join(missing)}: {why}")
+        why = (f"expected files at {', '.join(where for _, _, where in plan.empty_globs)}" if plan.empty_globs
+               else "the files found hold no clip that moves a node")
+        raise ConfigError(f"no input: found no {' and no '.join(missing)} ({why})")
 
 
 def cmd_plan(args) -> int:
