@@ -58,9 +58,10 @@ import numpy as np
 from ..constants import CLIP_FPS, KEY_TIME_TOL, MAX_CLIP_FRAMES
 from ..errors import AssetError, AssetFormatError, ConfigError, MotionError, RetargetError
 from ..geometry.transforms import matrix_to_quat, matrix_to_trs, quat_to_matrix, trs_to_matrix
-from .gltf import _Buffers, _get, _joint_names, check_extensions, node_local, parse_container, read_accessor, scene_graph
-from .loader import joint_at_or_above, read_asset
 from .motion import Motion, Pose
+
+# the readers are imported where they are used: the FBX child process needs neither the glTF
+# reader nor the weights module (scipy), only this module and ufbx
 
 CLIP_EXTENSIONS = (".glb", ".gltf", ".fbx")
 _TRS = {"translation": 3, "rotation": 4, "scale": 3}
@@ -318,6 +319,9 @@ class _Channel:
 
 
 def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None]:
+    from .gltf import _Buffers, _joint_names, check_extensions, node_local, parse_container, scene_graph
+    from .loader import joint_at_or_above, read_asset
+
     data, sha = read_asset(path)
     doc, binchunk = parse_container(data, path)
     check_extensions(doc, path)
@@ -357,6 +361,8 @@ def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples |
 
 def _gltf_animation(doc, bufs, ai: int, anim, n_nodes: int, path: str) -> tuple[list[_Channel], Counter]:
     """Decode ``animations[ai]`` -> (its TRS channels, ignored channel counts)."""
+    from .gltf import _get
+
     where = f"animations[{ai}]"
     if not isinstance(anim, dict):
         raise AssetFormatError(path, f"{where} is not an object")
@@ -392,6 +398,8 @@ def _gltf_animation(doc, bufs, ai: int, anim, n_nodes: int, path: str) -> tuple[
 
 def _gltf_sampler(doc, bufs, where: str, s: dict, path: str) -> tuple[str, np.ndarray, np.ndarray]:
     """(interpolation, key times (n,) float64, raw outputs (m, c) float64) of one sampler."""
+    from .gltf import read_accessor
+
     interp = s.get("interpolation", "LINEAR")
     if interp not in _INTERPOLATIONS:
         raise AssetFormatError(path, f"{where}.interpolation is {interp!r}; expected one of {', '.join(_INTERPOLATIONS)}")
@@ -550,7 +558,8 @@ def _unit(q: np.ndarray) -> np.ndarray:
 
 # --- FBX -------------------------------------------------------------------------------------------
 def _read_fbx(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None]:
-    from .fbx import _extract_in_child, looks_like_fbx
+    from .fbx import _extract_in_child, _unique, looks_like_fbx
+    from .loader import read_asset
 
     data, sha = read_asset(path)
     if not looks_like_fbx(data[:65536]):
@@ -564,8 +573,10 @@ def _read_fbx(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | 
     if "error" in meta:  # the child's MotionError (an unknown clip, a bad frame)
         raise MotionError(path, meta["error"])
     infos = [ClipInfo(**{**c, "source": path}) for c in meta["clips"]]
-    file = ClipFile(source=path, sha256=sha, format="fbx", clips=infos, node_ids=raw["node_ids"].astype(np.int64),
-                    joint_names=list(meta["names"]), parents=raw["parents"].astype(np.int32), rest=raw["rest"])
+    ids = raw["node_ids"].astype(np.int64)
+    file = ClipFile(source=path, sha256=sha, format="fbx", clips=infos, node_ids=ids,
+                    joint_names=_unique(list(meta["names"]), ids.tolist()), parents=raw["parents"].astype(np.int32),
+                    rest=raw["rest"])
     if request is None:
         return file, None
     info = infos[int(meta["clip"])]
@@ -580,7 +591,9 @@ def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no co
     gc.disable()  # ufbx objects must not be collected while the scene is alive (see fbx.py)
     import ufbx
 
-    from .fbx import _m44, _unique
+    def m44(m) -> list:  # ufbx Matrix (4 columns) -> rows of a 4x4
+        c = (m.c0, m.c1, m.c2, m.c3)
+        return [[v.x for v in c], [v.y for v in c], [v.z for v in c], [0.0, 0.0, 0.0, 1.0]]
 
     request = json.loads(Path(request_file).read_text())
     try:
@@ -625,7 +638,7 @@ def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no co
             a = int(parent[a])
         parents.append(jindex.get(a, -1))
     ids = [nodes[i].element_id for i in jnodes]
-    rest = np.array([_m44(nodes[i].node_to_world) for i in jnodes]).reshape(-1, 4, 4)
+    rest = np.array([m44(nodes[i].node_to_world) for i in jnodes], dtype=np.float64).reshape(-1, 4, 4)
 
     stacks = items(scene.anim_stacks)
     names, starts, ends, key_times, animated = [], [], [], [], []
@@ -650,7 +663,7 @@ def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no co
                     moved.add(el.element_id)
         key_times.append(np.asarray(times, dtype=np.float64))
         animated.append(len(moved))
-    meta = {"names": _unique([nodes[i].name for i in jnodes], ids)}
+    meta = {"names": [nodes[i].name for i in jnodes]}
     res = {"node_ids": np.asarray(ids, np.int64), "parents": np.asarray(parents, np.int32), "rest": rest}
     try:
         bad = [i for i in range(len(stacks)) if not (np.isfinite(starts[i]) and np.isfinite(ends[i])
@@ -673,7 +686,7 @@ def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no co
                 ev = ufbx.evaluate_scene(scene, anim, t, evaluate_skinning=False)
                 en = list(ev.nodes)
                 for a, nd in enumerate(jnodes):
-                    world[ti, a] = _m44(en[nd].node_to_world)
+                    world[ti, a] = m44(en[nd].node_to_world)
                 del en
                 ev.free()  # the evaluated scene's elements are all gone: freeing it is safe
                 del ev
