@@ -381,7 +381,8 @@ def test_own_clip_rotation_is_a_delta_on_the_clip():
     g = character_pose_globals(c, pose)[0]
     col = {int(n): i for i, n in enumerate(s.file.node_ids)}
     local = np.linalg.solve(g[c.parents[j]], g[j])
-    clip_local = np.linalg.solve(s.world[0, col[int(c.joint_nodes[c.parents[j]])]], s.world[0, col[int(c.joint_nodes[j])]])
+    clip_world = s.world[0, [col[int(n)] for n in c.joint_nodes]]  # (k, 4, 4) in the character's joint order
+    clip_local = np.linalg.solve(clip_world[c.parents[j]], clip_world[j])
     assert np.allclose(local[:3, 3], clip_local[:3, 3], atol=1e-9)  # same bone, turned in place
     assert not np.allclose(local[:3, :3], clip_local[:3, :3], atol=1e-3)
 
@@ -489,3 +490,13 @@ source_frames = {{ mode = "stride", count = 2, stride = 9 }}
     assert build(plan, tmp_path / "out") == 0
     table = pq.read_table(tmp_path / "out" / "train" / "shard-00000.parquet")
     assert table.num_rows == 2 and set(table.column("source_motion").to_pylist()) == {"Fox.glb#Walk"}
+
+
+def test_broken_fbx_files_are_asset_errors(tmp_path):
+    (tmp_path / "text.fbx").write_text("hello")
+    with pytest.raises(AssetFormatError, match="not an FBX file"):
+        read_clip_file(tmp_path / "text.fbx")
+    data = realdata_file("Samba_Dancing.fbx").read_bytes()
+    (tmp_path / "cut.fbx").write_bytes(data[: len(data) // 3])
+    with pytest.raises(AssetFormatError, match="FBX could not be read"):
+        read_clip_file(tmp_path / "cut.fbx")

@@ -18,8 +18,8 @@ and not a decimal integer, else its index; ``FILE#IDENT`` names it and ``FILE#<i
 for every clip. Frame ``i`` of a clip sampled at ``fps`` is clip time ``start + i / fps``, for
 ``i`` in ``0 .. floor(duration * fps)`` (``KEY_TIME_TOL`` of slack); the default ``fps`` is the
 clip's own key rate (keys on a regular grid, e.g. 24 or 30 Hz; FBX: else the file's frame
-rate), else ``CLIP_FPS``. A clip that animates no node
-transform (an empty FBX "Take 001", a morph-only glTF animation) has ``keys == 0``.
+rate), else ``CLIP_FPS``. A clip that animates no node transform (an empty FBX "Take 001", a
+morph-only glTF animation) has ``keys == 0``.
 
 glTF (own decoder, glTF 2.0 spec and its Appendix C): ``translation``, ``rotation``, ``scale``
 channels; ``LINEAR`` (slerp along the shorter arc for rotations), ``STEP``, ``CUBICSPLINE``
@@ -279,14 +279,17 @@ def sample_clip(path: str | os.PathLike, selector: str | None = None, frames=Non
     """
     if (frames is None) == (times is None):
         raise ValueError("sample_clip needs exactly one of frames and times")
-    if times is not None:
+    if frames is not None:
+        frames = np.asarray(frames).reshape(-1)
+        if frames.size and not np.issubdtype(frames.dtype, np.integer):
+            raise ValueError(f"frames must be integers, got {frames[:8].tolist()}")
+    else:
         times = np.asarray(times, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(times)):
             raise ValueError(f"times must be finite, got {times[:8].tolist()}")
-    request = {"clip": selector, "frames": None if frames is None else np.asarray(frames).reshape(-1).tolist(),
+    request = {"clip": selector, "frames": None if frames is None else frames.tolist(),
                "times": None if times is None else times.tolist(), "fps": fps}
-    file, samples = _read(os.fspath(path), request)
-    return samples
+    return _read(os.fspath(path), request)[1]
 
 
 def _read(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None]:
@@ -298,7 +301,8 @@ def _read(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None
             return _read_gltf(path, request)
         except (TypeError, KeyError, AttributeError, IndexError, ValueError) as e:
             raise AssetFormatError(path, f"malformed glTF animation ({type(e).__name__}: {e})") from e
-    raise AssetFormatError(path, f"clips come from {', '.join(CLIP_EXTENSIONS)} files, not {ext or 'extension-less'} ones")
+    raise AssetFormatError(path, f"clips come from {', '.join(CLIP_EXTENSIONS)} files, not "
+                                 f"{ext or 'extension-less'} ones")
 
 
 def _request_times(info: ClipInfo, request: dict) -> tuple[float, np.ndarray]:
@@ -356,6 +360,8 @@ def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples |
     channels = {(c.node, c.path): c for c in trs[info.index]}
     world = _world(local, parent, order, {i: _node_trs(nodes[i], local[i]) for i, _ in channels},
                    jnodes, (channels, times))
+    if not np.all(np.isfinite(world)):
+        raise MotionError(path, f"clip {info.ident!r} evaluates to NaN or inf joint transforms")
     return file, ClipSamples(file, info, fps, times, world)
 
 
@@ -390,7 +396,8 @@ def _gltf_animation(doc, bufs, ai: int, anim, n_nodes: int, path: str) -> tuple[
         seen.add((node, kind))
         si = ch.get("sampler")
         if si not in decoded:
-            decoded[si] = _gltf_sampler(doc, bufs, f"{where}.samplers[{si!r}]", _get(anim, "samplers", si, path, w), path)
+            sampler = _get(anim, "samplers", si, path, w)
+            decoded[si] = _gltf_sampler(doc, bufs, f"{where}.samplers[{si!r}]", sampler, path)
         interp, times, raw = decoded[si]
         out.append(_Channel(node, kind, interp, times, _channel_values(interp, times, raw, kind, w, path)))
     return out, ignored
@@ -402,7 +409,8 @@ def _gltf_sampler(doc, bufs, where: str, s: dict, path: str) -> tuple[str, np.nd
 
     interp = s.get("interpolation", "LINEAR")
     if interp not in _INTERPOLATIONS:
-        raise AssetFormatError(path, f"{where}.interpolation is {interp!r}; expected one of {', '.join(_INTERPOLATIONS)}")
+        raise AssetFormatError(path, f"{where}.interpolation is {interp!r}; expected one of "
+                                     f"{', '.join(_INTERPOLATIONS)}")
     accessors = doc.get("accessors", [])
     ai = s.get("input")
     if not isinstance(ai, int) or not 0 <= ai < len(accessors) or not isinstance(accessors[ai], dict):
@@ -443,7 +451,8 @@ def _channel_values(interp: str, times: np.ndarray, raw: np.ndarray, kind: str, 
         keys = v[:, 1] if per == 3 else v
         norm = np.linalg.norm(keys, axis=-1)
         if (norm < 1e-12).any():
-            raise AssetFormatError(path, f"{where} has a zero rotation quaternion at key {int(np.argmax(norm < 1e-12))}")
+            raise AssetFormatError(path, f"{where} has a zero rotation quaternion at key "
+                                         f"{int(np.argmax(norm < 1e-12))}")
         if per == 1:  # LINEAR / STEP: unit keys (CUBICSPLINE normalizes its result, as the spec says)
             v = v / norm[:, None]
     return v
@@ -666,6 +675,10 @@ def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no co
     meta = {"names": [nodes[i].name for i in jnodes]}
     res = {"node_ids": np.asarray(ids, np.int64), "parents": np.asarray(parents, np.int32), "rest": rest}
     try:
+        if not jnodes:
+            raise MotionError(src, "no skeleton: the FBX has no bone nodes")
+        if not np.all(np.isfinite(rest)):
+            raise MotionError(src, "a bone's rest transform has NaN or inf")
         bad = [i for i in range(len(stacks)) if not (np.isfinite(starts[i]) and np.isfinite(ends[i])
                                                       and np.all(np.isfinite(key_times[i])))]
         if bad:
@@ -690,6 +703,8 @@ def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no co
                 del en
                 ev.free()  # the evaluated scene's elements are all gone: freeing it is safe
                 del ev
+            if not np.all(np.isfinite(world)):
+                raise MotionError(src, f"take {info.name!r} evaluates to NaN or inf bone transforms")
             meta.update(clip=info.index, fps=fps)
             res.update(times=times, world=world)
     except AssetError as e:

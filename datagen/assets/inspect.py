@@ -53,13 +53,16 @@ def describe_character(path: str) -> dict:
 
 
 def _clips(path: str) -> dict:
-    """``{"clips": [...]}`` of a .glb / .gltf / .fbx file, or ``{"clips": [], "clips_error": ...}``."""
+    """``{"clips": [...], ...}`` of a .glb / .gltf / .fbx file, or ``{"clips": [], "clips_error": ...}``."""
     from .clips import read_clip_file
 
     try:
-        f = read_clip_file(path)
+        return _clip_summary(read_clip_file(path))
     except AssetError as e:
         return {"clips": [], "clips_error": e.reason}
+
+
+def _clip_summary(f) -> dict:
     return {"clips": [{"index": c.index, "name": c.name, "id": c.ident, "start_s": c.start, "end_s": c.end,
                        "duration_s": c.duration, "keys": c.keys, "joints": c.joints, "key_rate": c.key_rate,
                        "frames": c.n_frames(), "ignored_channels": c.ignored} for c in f.clips],
@@ -73,7 +76,7 @@ def describe_clip_file(path: str, why: str) -> dict:
     f = read_clip_file(path)
     return {"kind": "motion", "path": os.fspath(path), "name": Path(path).stem, "sha256": f.sha256,
             "format": f.format, "joints": len(f.joint_names), "joint_names": list(f.joint_names),
-            "not_a_character": why, **_clips(path)}
+            "not_a_character": why, **_clip_summary(f)}
 
 
 def _rotation_order(channels: tuple[str, ...]) -> str:
@@ -135,8 +138,8 @@ def _clip_lines(d: dict) -> list[str]:
         rate = f"{c['key_rate']:g} fps" if c["key_rate"] else f"{CLIP_FPS:g} fps (default)"
         ign = "".join(f", {n} {k} channel(s) ignored" for k, n in c["ignored_channels"].items())
         label = "" if c["id"] == c["name"] else f" ({c['name'] or 'unnamed'})"
-        lines.append(f"    #{c['id']}{label}: {c['duration_s']:.4g} s ({c['start_s']:g}..{c['end_s']:g}), {c['keys']} keys, "
-                     f"{c['joints']} joints animated, {c['frames']} frames at {rate}{ign}")
+        lines.append(f"    #{c['id']}{label}: {c['duration_s']:.4g} s ({c['start_s']:g}..{c['end_s']:g}), "
+                     f"{c['keys']} keys, {c['joints']} joints animated, {c['frames']} frames at {rate}{ign}")
     return lines
 
 

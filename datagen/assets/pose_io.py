@@ -129,8 +129,8 @@ def motion_pose(character, ref: str, frame: int | None = None, time: float | Non
     """
     from ..constants import KEY_TIME_TOL
     from .bvh import read_bvh
-    from .clips import clip_motion, clip_pose, find_clip, is_clip_file, motion_at_times, read_clip_file, sample_clip, \
-        split_clip_ref
+    from .clips import (clip_motion, clip_pose, find_clip, is_clip_file, motion_at_times, read_clip_file,
+                        sample_clip, split_clip_ref)
     from .retarget import retarget
 
     path, selector = split_clip_ref(ref)
@@ -203,5 +203,6 @@ def cmd_pose(args) -> int:
         raise AssetError(character.source, "skinning produced non-finite vertices")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_mesh(out, verts, character.faces, nrm)
-    print(f"wrote {out} ({len(verts)} vertices, {len(character.faces)} faces, {args.skinning}; {what})", file=sys.stderr)
+    print(f"wrote {out} ({len(verts)} vertices, {len(character.faces)} faces, {args.skinning}; {what})",
+          file=sys.stderr)
     return 0
