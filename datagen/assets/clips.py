@@ -596,32 +596,16 @@ _FBX_TRANSFORM_PROPS = ("Lcl Translation", "Lcl Rotation", "Lcl Scaling")
 
 
 def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no cover - runs in the child
-    import gc
-    gc.disable()  # ufbx objects must not be collected while the scene is alive (see fbx.py)
     import ufbx
+
+    from .ufbx_scene import open_scene
 
     def m44(m) -> list:  # ufbx Matrix (4 columns) -> rows of a 4x4
         c = (m.c0, m.c1, m.c2, m.c3)
         return [[v.x for v in c], [v.y for v in c], [v.z for v in c], [0.0, 0.0, 0.0, 1.0]]
 
     request = json.loads(Path(request_file).read_text())
-    try:
-        scene = ufbx.load_file(src, target_unit_meters=1.0, target_axes=ufbx.axes_right_handed_y_up,
-                               space_conversion=ufbx.SpaceConversion.MODIFY_GEOMETRY,
-                               load_external_files=False, ignore_embedded=True, ignore_animation=False,
-                               file_format=ufbx.FileFormat.FBX, no_format_from_content=False)
-    except Exception as e:  # ufbx.UfbxError and friends: a one-line reason for the parent
-        sys.stderr.write(f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}\n")
-        sys.stderr.flush()
-        os._exit(3)
-    keep = [scene]  # every ufbx list/element stays referenced until os._exit (freeing them can crash)
-
-    def items(lst):
-        keep.append(lst)
-        got = list(lst)
-        keep.extend(got)
-        return got
-
+    scene, keep, items = open_scene(src, ignore_animation=False)  # keep: every ufbx object until os._exit
     nodes = items(scene.nodes)
     index = {n.element_id: i for i, n in enumerate(nodes)}
     parent = np.full(len(nodes), -1, np.int64)

@@ -95,26 +95,11 @@ def _m44(m) -> np.ndarray:
 
 
 def _child_main(src: str, out: str) -> None:  # pragma: no cover - runs in the child process
-    import gc
-    gc.disable()  # ufbx objects must not be collected while the scene is alive
     import ufbx
-    try:
-        scene = ufbx.load_file(src, target_unit_meters=1.0, target_axes=ufbx.axes_right_handed_y_up,
-                               space_conversion=ufbx.SpaceConversion.MODIFY_GEOMETRY,
-                               load_external_files=False, ignore_embedded=True, ignore_animation=True,
-                               file_format=ufbx.FileFormat.FBX, no_format_from_content=False)
-    except Exception as e:  # ufbx.UfbxError and friends: a one-line reason for the parent
-        sys.stderr.write(f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}\n")
-        sys.stderr.flush()
-        os._exit(3)
-    keep = [scene]  # every ufbx list/element stays referenced until os._exit (freeing them can crash)
 
-    def items(lst):
-        keep.append(lst)
-        out = list(lst)
-        keep.extend(out)
-        return out
+    from .ufbx_scene import open_scene
 
+    scene, keep, items = open_scene(src, ignore_animation=True)  # keep: every ufbx object until os._exit
     nodes = items(scene.nodes)
     index = {n.element_id: i for i, n in enumerate(nodes)}
     names, parent, world, is_bone, g2w = [], [], [], [], []
