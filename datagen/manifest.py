@@ -13,12 +13,12 @@ Schema (every key optional unless marked; unknown keys are errors)::
                  strict_weights = false
     [motions]    globs = [...]   procedural = true   root_translation = "drop" | "keep"
                  joint_map = { "CharacterJoint" = "ClipJoint" }
-                 own_clips = false   fps = 30.0
+                 own_clips = false   fps = 0.0
                      (globs take .bvh, and .fbx / .glb / .gltf files: each FBX take and glTF
                       animation that moves a node is a clip ``<file id>#<clip>``, see
                       assets/clips.py; a file with a skeleton and no mesh will do. ``fps``
-                      samples those clips, default each clip's own key rate, else 30; BVH
-                      clips keep their frames. ``own_clips``: every character's own clips are
+                      samples those clips; 0 = each clip's own key rate, else 30; BVH clips
+                      keep their frames. ``own_clips``: every character's own clips are
                       motions of that character alone, applied to its skeleton without
                       retargeting (a clip of the character's own file always is), and a
                       character's own clips and its other clips form two pools: a source's
@@ -70,7 +70,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
     "characters": {"globs": ((list,), []), "procedural": ((dict,), None), "strict_weights": ((bool,), False)},
     "motions": {"globs": ((list,), []), "procedural": ((bool,), False),
                 "root_translation": ((str,), "drop"), "joint_map": ((dict,), {}),
-                "own_clips": ((bool,), False), "fps": ((float,), None)},
+                "own_clips": ((bool,), False), "fps": ((float,), 0.0)},
     "pairs": {"targets_per_source": ((int,), 4), "skinning": ((str,), "lbs"), "source_frames": ((dict,), {}),
               "rest_source_prob": ((float, int), 0.1), "rest_target_prob": ((float, int), 0.1),
               "finger_prob": ((float, int), 0.5), "twist_deg": ((float, int), 0.0),
@@ -179,9 +179,8 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
         raise ConfigError("[characters] needs globs or procedural")
     if not sec["motions"]["globs"] and not sec["motions"]["procedural"] and not sec["motions"]["own_clips"]:
         raise ConfigError("[motions] needs globs, procedural = true or own_clips = true")
-    fps = sec["motions"]["fps"]
-    if fps is not None and not 0 < fps < float("inf"):
-        raise ConfigError(f"motions.fps must be > 0, got {fps}")
+    if not 0 <= sec["motions"]["fps"] < float("inf"):
+        raise ConfigError(f"motions.fps must be > 0 (or 0: each clip's own key rate), got {sec['motions']['fps']}")
     return Manifest(path=path.resolve(), text_sha256=hashlib.sha256(raw).hexdigest(), **sec)
 
 

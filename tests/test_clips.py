@@ -500,3 +500,18 @@ def test_broken_fbx_files_are_asset_errors(tmp_path):
     (tmp_path / "cut.fbx").write_bytes(data[: len(data) // 3])
     with pytest.raises(AssetFormatError, match="FBX could not be read"):
         read_clip_file(tmp_path / "cut.fbx")
+
+
+def test_motion_keys_validate(tmp_path):
+    from datagen.errors import ConfigError
+    from datagen.manifest import load_manifest
+
+    p = tmp_path / "m.toml"
+    p.write_text("[characters]\nprocedural = { count = 1 }\n[motions]\nown_clips = true\nfps = -1.0\n")
+    with pytest.raises(ConfigError, match="motions.fps must be > 0"):
+        load_manifest(p)
+    p.write_text("[characters]\nprocedural = { count = 1 }\n[motions]\nown_clips = true\n")
+    assert load_manifest(p).motions["fps"] == 0.0  # own clips alone are a motion source
+    p.write_text("[characters]\nprocedural = { count = 1 }\n[motions]\nown_clips = false\n")
+    with pytest.raises(ConfigError, match=r"\[motions\] needs globs, procedural = true or own_clips = true"):
+        load_manifest(p)
