@@ -515,3 +515,104 @@ def test_motion_keys_validate(tmp_path):
     p.write_text("[characters]\nprocedural = { count = 1 }\n[motions]\nown_clips = false\n")
     with pytest.raises(ConfigError, match=r"\[motions\] needs globs, procedural = true or own_clips = true"):
         load_manifest(p)
+
+
+# A skeleton-only ASCII FBX written here (two limb nodes, one take rotating the second about Z
+# by 0, 45, 90 degrees at 0, 0.5, 1 s): Mixamo's "without skin" download in miniature.
+SKELETON_FBX = """; FBX 7.4.0 project file
+FBXHeaderExtension:  {
+	FBXHeaderVersion: 1003
+	FBXVersion: 7400
+}
+GlobalSettings:  {
+	Version: 1000
+	Properties70:  {
+		P: "UpAxis", "int", "Integer", "",1
+		P: "UpAxisSign", "int", "Integer", "",1
+		P: "FrontAxis", "int", "Integer", "",2
+		P: "FrontAxisSign", "int", "Integer", "",1
+		P: "CoordAxis", "int", "Integer", "",0
+		P: "CoordAxisSign", "int", "Integer", "",1
+		P: "UnitScaleFactor", "double", "Number", "",100
+		P: "TimeMode", "enum", "", "",6
+	}
+}
+Objects:  {
+	NodeAttribute: 1001, "NodeAttribute::Hips", "LimbNode" {
+		TypeFlags: "Skeleton"
+	}
+	NodeAttribute: 1002, "NodeAttribute::Spine", "LimbNode" {
+		TypeFlags: "Skeleton"
+	}
+	Model: 2001, "Model::Hips", "LimbNode" {
+		Version: 232
+		Properties70:  {
+			P: "Lcl Translation", "Lcl Translation", "", "A",0,1,0
+		}
+	}
+	Model: 2002, "Model::Spine", "LimbNode" {
+		Version: 232
+		Properties70:  {
+			P: "Lcl Translation", "Lcl Translation", "", "A",0,0.5,0
+		}
+	}
+	AnimationStack: 3001, "AnimStack::wave", "" {
+		Properties70:  {
+			P: "LocalStop", "KTime", "Time", "",46186158000
+		}
+	}
+	AnimationLayer: 3002, "AnimLayer::Base", "" {
+	}
+	AnimationCurveNode: 3003, "AnimCurveNode::R", "" {
+		Properties70:  {
+			P: "d|X", "Number", "", "A",0
+			P: "d|Y", "Number", "", "A",0
+			P: "d|Z", "Number", "", "A",0
+		}
+	}
+	AnimationCurve: 3004, "AnimCurve::", "" {
+		Default: 0
+		KeyVer: 4008
+		KeyTime: *3 {
+			a: 0,23093079000,46186158000
+		}
+		KeyValueFloat: *3 {
+			a: 0,45,90
+		}
+		KeyAttrFlags: *1 {
+			a: 264
+		}
+		KeyAttrDataFloat: *4 {
+			a: 0,0,0,0
+		}
+		KeyAttrRefCount: *1 {
+			a: 3
+		}
+	}
+}
+Connections:  {
+	C: "OO",2001,0
+	C: "OO",2002,2001
+	C: "OO",1001,2001
+	C: "OO",1002,2002
+	C: "OO",3002,3001
+	C: "OO",3003,3002
+	C: "OP",3003,2002, "Lcl Rotation"
+	C: "OP",3004,3003, "d|Z"
+}
+"""
+
+
+def test_skeleton_only_fbx_is_a_clip_source(tmp_path):
+    from datagen.assets.inspect import describe
+
+    path = tmp_path / "skel.fbx"
+    path.write_text(SKELETON_FBX)
+    d = describe(str(path))
+    assert d["kind"] == "motion" and d["joint_names"] == ["Hips", "Spine"]
+    assert [(c["id"], c["keys"], c["frames"], c["key_rate"]) for c in d["clips"]] == [("wave", 3, 3, 2.0)]
+    s = sample_clip(path, "wave", times=[0.25, 0.5, 1.0])
+    assert np.allclose([_angle_z(m[:3, :3]) for m in s.world[:, 1]], [22.5, 45, 90], atol=1e-4)
+    assert np.allclose(s.world[:, 1, :3, 3], [0, 1.5, 0])  # 1 unit = 1 m here, the spine 0.5 above the hips
+    m = clip_motion(s)
+    assert m.joint_names == ["Hips", "Spine"] and np.allclose(m.offsets[1], [0, 0.5, 0])

@@ -33,8 +33,9 @@ graph's, every ancestor included.
 FBX: ufbx evaluates the take (``evaluate_scene``: layers, inherit modes, pivots, the character
 reader's unit and axis conversion, meters and +Y up) in the child process wrapper of the
 character reader (``fbx._extract_in_child``; ``python -m datagen.assets.clips IN OUT REQUEST``).
-Joints are the bone nodes and the skin clusters' nodes, as the character reader has them. A
-file with a skeleton and no mesh is a valid clip source.
+A take spans its own time range (its keys' range when it states none). Joints are the bone
+nodes and the skin clusters' nodes, as the character reader has them. A file with a skeleton
+and no mesh is a valid clip source.
 
 Untrusted input: accessor types and counts are checked (``gltf.read_accessor`` checks bytes),
 key times must be finite and non-decreasing, values finite, rotation keys nonzero, a node and
@@ -656,6 +657,8 @@ def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no co
                     moved.add(el.element_id)
         key_times.append(np.asarray(times, dtype=np.float64))
         animated.append(len(moved))
+        if ends[-1] <= starts[-1] and len(times):  # no time range in the take: its keys' range
+            starts[-1], ends[-1] = min(times), max(times)
     meta = {"names": [nodes[i].name for i in jnodes]}
     res = {"node_ids": np.asarray(ids, np.int64), "parents": np.asarray(parents, np.int32), "rest": rest}
     try:
