@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import os
+import resource
 import statistics
 import sys
 import time
@@ -79,21 +79,23 @@ def main() -> int:
                         f"{t['bvh'] / t['ours']:.1f}x faster (target >= 2x) |")
     else:
         rows.append("| BVH parse + FK | datagen.assets.bvh not available | - | - |")
-    clip_rows = clips(args.repeat)
+    clip_rows = clip_sampling(args.repeat)
     body = "\n".join(rows) + f"\n\nMedian of {args.repeat} alternating runs after one warm-up run each.\n\n" + clip_rows
     write_section("load", body, "python bench/load.py")
     return 0
 
 
 def cpu_seconds(fn) -> float:
-    """CPU seconds (user + system, this process and its child processes) of one call of ``fn``."""
-    a = os.times()
+    """CPU seconds (user + system, this process and its finished child processes) of one call."""
+    def now() -> float:
+        return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                     resource.getrusage(resource.RUSAGE_CHILDREN)))
+    t = now()
     fn()
-    b = os.times()
-    return sum(getattr(b, k) - getattr(a, k) for k in ("user", "system", "children_user", "children_system"))
+    return now() - t
 
 
-def clips(repeat: int) -> str:
+def clip_sampling(repeat: int) -> str:
     """Per-frame cost of FBX takes and glTF animations vs the BVH path, in CPU time (children
     included: the FBX child process), medians of alternating runs."""
     from datagen.assets.bvh import global_transforms, read_bvh
@@ -101,12 +103,12 @@ def clips(repeat: int) -> str:
 
     chars, motions = SHARED / "characters", SHARED / "motions"
     cases = []  # (label, path, clip, frames, joints, fixed fn, all-frames fn)
-    for name, clip in (("Samba_Dancing.fbx", "mixamo.com"), ("Xbot.glb", "idle")):
+    for name, clip, fps in (("Samba_Dancing.fbx", "mixamo.com", 0), ("Xbot.glb", "idle", 300)):
         path = chars / name
-        info = find_clip(read_clip_file(path).clips, clip, path)
-        n, k = info.n_frames(), len(read_clip_file(path).joint_names)
+        f = read_clip_file(path)
+        n, k = find_clip(f.clips, clip, path).n_frames(fps), len(f.joint_names)
         cases.append((f"{name}#{clip}", n, k, lambda p=path, c=clip: sample_clip(p, c, frames=[0]),
-                      lambda p=path, c=clip, n=n: sample_clip(p, c, frames=list(range(n)))))
+                      lambda p=path, c=clip, n=n, r=fps: sample_clip(p, c, frames=list(range(n)), fps=r)))
     for name in ("mixamo_test_freebvh.bvh", "cmu_01_01.bvh"):
         path = motions / name
         m = read_bvh(path)
@@ -138,8 +140,9 @@ def clips(repeat: int) -> str:
                     f"{per[label] / k * 1e6:.2f} us | {per[label] / k / ref:.1f}x |")
     return ("Animation clips, CPU seconds (this process and its children), median of "
             f"{repeat} alternating runs; per frame = (all frames - one frame) / (frames - 1), BVH: "
-            "parse + FK of the whole file / frames. The machine is shared by other sessions: compare "
-            "ratios, not absolute times.\n\n" + "\n".join(rows))
+            "parse + FK of the whole file / frames. Xbot's idle is sampled at 300 fps (751 frames) so "
+            "that its per-frame cost stands out of the file parse. The machine is shared by other "
+            "sessions: compare ratios, not absolute times.\n\n" + "\n".join(rows))
 
 
 if __name__ == "__main__":
