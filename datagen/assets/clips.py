@@ -346,7 +346,7 @@ def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples |
                        dtype=np.int32)
     rest_all = _world(local, parent, order, {}, jnodes, None)  # (1, k, 4, 4)
     names = [a.get("name") if isinstance(a.get("name"), str) else "" for a in anims]
-    trs = [[c for c in chans if c.path in _TRS] for chans, _ in decoded]
+    trs = [chans for chans, _ in decoded]  # each animation's translation / rotation / scale channels
     infos = _infos(names, [min((c.times[0] for c in ch), default=0.0) for ch in trs],
                    [max((c.times[-1] for c in ch), default=0.0) for ch in trs],
                    [np.concatenate([c.times for c in ch]) if ch else np.zeros(0) for ch in trs],
@@ -743,7 +743,7 @@ def clip_motion(samples: ClipSamples) -> Motion:
     local_t[:, inner] = np.einsum("tmji,tmj->tmi", par, pos[:, inner] - pos[:, parents[inner]])
     offsets = rest_p.copy()
     offsets[inner] = rest_p[inner] - rest_p[parents[inner]]
-    return Motion(name=f"{Path(f.source).stem}#{samples.clip.ident}", joint_names=list(f.joint_names),
+    return Motion(name=f"{Path(f.source).name}#{samples.clip.ident}", joint_names=list(f.joint_names),
                   parents=f.parents.copy(), offsets=offsets, rotations=matrix_to_quat(local_r), translations=local_t,
                   frame_time=1.0 / samples.fps, source=f.source, sha256=f.sha256)
 
