@@ -61,8 +61,8 @@ from ..errors import AssetError, AssetFormatError, ConfigError, MotionError, Ret
 from ..geometry.transforms import matrix_to_quat, matrix_to_trs, quat_to_matrix, trs_to_matrix
 from .motion import Motion, Pose
 
-# the readers are imported where they are used: the FBX child process needs neither the glTF
-# reader nor the weights module (scipy), only this module and ufbx
+# the readers (and the helpers they share) are imported where they are used: the FBX child
+# process needs neither the glTF reader nor the weights module (scipy), only this module and ufbx
 
 CLIP_EXTENSIONS = (".glb", ".gltf", ".fbx")
 _TRS = {"translation": 3, "rotation": 4, "scale": 3}
@@ -324,8 +324,8 @@ class _Channel:
 
 
 def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None]:
-    from .gltf import _Buffers, _joint_names, check_extensions, node_local, parse_container, scene_graph
-    from .loader import joint_at_or_above, read_asset
+    from .gltf import (_Buffers, _joint_names, check_extensions, joint_at_or_above, node_local, parse_container,
+                       read_asset, scene_graph)
 
     data, sha = read_asset(path)
     doc, binchunk = parse_container(data, path)
@@ -568,8 +568,7 @@ def _unit(q: np.ndarray) -> np.ndarray:
 
 # --- FBX -------------------------------------------------------------------------------------------
 def _read_fbx(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None]:
-    from .fbx import _extract_in_child, _unique, looks_like_fbx
-    from .loader import read_asset
+    from .fbx import _extract_in_child, _unique, looks_like_fbx, read_asset
 
     data, sha = read_asset(path)
     if not looks_like_fbx(data[:65536]):
