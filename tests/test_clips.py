@@ -427,7 +427,7 @@ source_frames = {{ mode = "stride", count = 2, stride = 5 }}
 """)
     assert plan.clip_owner["Fox.glb#Survey"] == "Fox.glb" and plan.clip_owner["Xbot.glb#walk"] == "Xbot.glb"
     assert "mixamo_test_freebvh.bvh" in plan.motions and "mixamo_test_freebvh.bvh" not in plan.clip_owner
-    assert plan.motions["Fox.glb#Walk"] == f"{fox}#Walk"
+    assert plan.motions["Fox.glb#Walk"] == f"{fox.resolve()}#Walk"
     assert plan.motion_frames["Fox.glb#Survey"] == 35  # 3.417 s at 10 fps
     assert plan.motion_frames["mixamo_test_freebvh.bvh"] == 69  # BVH clips keep their own frames
     for p in plan.pairs():
