@@ -128,3 +128,34 @@ def test_plan_prints_a_core_hour_estimate(tmp_path, monkeypatch, capsys):
     want = (n_src * constants.COST_SOURCE_SECONDS + n_pairs * constants.COST_PAIR_SECONDS) / 3600
     assert estimate_core_hours(n_src, n_pairs) == pytest.approx(want)
     assert f"~{want:.3g} core-hours ({n_src} sources" in out and "bench/pair.py" in out
+
+
+def test_globs_that_match_nothing_warn_and_no_input_exits_1(tmp_path, capsys):
+    from datagen.cli import main
+
+    (tmp_path / "data").mkdir()
+    m = write(tmp_path, """
+[characters]
+globs = ["data/**/*.glb", "data/**/*.fbx"]
+[motions]
+globs = ["data/motions/**/*.bvh"]
+""")
+    assert main(["plan", str(m)]) == 1
+    err = capsys.readouterr().err
+    for g in ("'data/**/*.glb'", "'data/**/*.fbx'", "'data/motions/**/*.bvh'"):
+        assert f"warning: [" in err and g in err, err
+    assert "error: no input: found no character and no motion" in err and str(tmp_path / "data") in err
+    assert main(["build", str(m), "--out", str(tmp_path / "out")]) == 1
+    assert "no input" in capsys.readouterr().err and not (tmp_path / "out").exists()
+    # one glob empty, the others not: a warning, and the plan goes on
+    (tmp_path / "data" / "c.bvh").write_text("not a bvh")
+    m2 = write(tmp_path, """
+[characters]
+procedural = { count = 1, seed = 0 }
+globs = ["data/**/*.glb"]
+[motions]
+globs = ["data/*.bvh"]
+""", "m2.toml")
+    assert main(["plan", str(m2)]) == 0
+    out = capsys.readouterr()
+    assert "warning: [characters] glob 'data/**/*.glb' matched no" in out.err and "unreadable input c.bvh" in out.out

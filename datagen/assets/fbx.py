@@ -64,15 +64,16 @@ def load_fbx(path: str | os.PathLike, strict: bool = False) -> Character:
         raise AssetFormatError(path, f"inconsistent FBX data ({type(e).__name__}: {e})") from e
 
 
-def _extract_in_child(path: str) -> dict:
-    """Run the ufbx extraction in a child interpreter -> dict of numpy arrays."""
+def _extract_in_child(path: str, module: str = "datagen.assets.fbx", args: tuple[str, ...] = ()) -> dict:
+    """Run a ufbx extraction (``python -m MODULE IN OUT *ARGS``) in a child interpreter -> dict
+    of numpy arrays (the clip sampler in ``clips.py`` uses it too)."""
     root = str(Path(__file__).resolve().parents[2])
     env = dict(os.environ)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     with tempfile.TemporaryDirectory(prefix="datagen-fbx-") as tmp:
         out = os.path.join(tmp, "scene.npz")
         try:
-            proc = subprocess.run([sys.executable, "-m", "datagen.assets.fbx", os.path.abspath(path), out],
+            proc = subprocess.run([sys.executable, "-m", module, os.path.abspath(path), out, *args],
                                   capture_output=True, timeout=FBX_TIMEOUT_S, env=env)
         except subprocess.TimeoutExpired:
             raise AssetFormatError(path, f"FBX extraction took more than {FBX_TIMEOUT_S:g} s") from None
@@ -95,26 +96,11 @@ def _m44(m) -> np.ndarray:
 
 
 def _child_main(src: str, out: str) -> None:  # pragma: no cover - runs in the child process
-    import gc
-    gc.disable()  # ufbx objects must not be collected while the scene is alive
     import ufbx
-    try:
-        scene = ufbx.load_file(src, target_unit_meters=1.0, target_axes=ufbx.axes_right_handed_y_up,
-                               space_conversion=ufbx.SpaceConversion.MODIFY_GEOMETRY,
-                               load_external_files=False, ignore_embedded=True, ignore_animation=True,
-                               file_format=ufbx.FileFormat.FBX, no_format_from_content=False)
-    except Exception as e:  # ufbx.UfbxError and friends: a one-line reason for the parent
-        sys.stderr.write(f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}\n")
-        sys.stderr.flush()
-        os._exit(3)
-    keep = [scene]  # every ufbx list/element stays referenced until os._exit (freeing them can crash)
 
-    def items(lst):
-        keep.append(lst)
-        out = list(lst)
-        keep.extend(out)
-        return out
+    from .ufbx_scene import open_scene
 
+    scene, keep, items = open_scene(src, ignore_animation=True)  # keep: every ufbx object until os._exit
     nodes = items(scene.nodes)
     index = {n.element_id: i for i, n in enumerate(nodes)}
     names, parent, world, is_bone, g2w = [], [], [], [], []

@@ -417,7 +417,7 @@ def make_tasks(plan, out_dir: str, pair_timeout: float, lock: bool = True, lock_
 
 
 def cmd_build(args) -> int:
-    from ..manifest import load_manifest, make_plan
+    from ..manifest import check_inputs, load_manifest, make_plan
     from .progress import Progress, summary_table
 
     if args.jobs < 1:
@@ -430,6 +430,7 @@ def cmd_build(args) -> int:
         raise ConfigError("--scheduler needs --backend dask")
     try:
         plan = make_plan(load_manifest(args.manifest))
+        check_inputs(plan)
         return build(plan, Path(args.out), jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
                      pair_timeout=args.pair_timeout, force=args.force, quiet=args.quiet, lock=not args.no_lock,
                      lock_timeout=args.lock_timeout, progress_cls=Progress, summary=summary_table)
