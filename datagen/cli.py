@@ -20,6 +20,7 @@ _HANDLERS = {
     "validate": ("datagen.shards.validate", "cmd_validate"),
     "audit": ("datagen.audit.report", "cmd_audit"),
     "select-stress": ("datagen.audit.report", "cmd_select_stress"),
+    "eval": ("datagen.eval.report", "cmd_eval"),
 }
 
 
@@ -77,6 +78,19 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("manifest")
     s.add_argument("--count", type=int, default=30)
     s.add_argument("-o", "--out", required=True)
+
+    s = sub.add_parser("eval", help="score predicted meshes against test shards' ground truth (CD, F, IoU, SDF-RMSE)")
+    s.add_argument("pred_dir", nargs="?", help="PRED_DIR: one mesh per pair, <safe_id>.<ext>")
+    s.add_argument("--gt", required=True, help="SHARD_DIR built with [eval] ground truth")
+    s.add_argument("--out", required=True)
+    s.add_argument("--split", default="test")
+    s.add_argument("--tau", type=float, default=0.02, help="F-score threshold, normalized units (default 0.02)")
+    s.add_argument("--frame", choices=("normalized", "asset"), default="normalized",
+                   help="coordinates of the predictions (asset: mapped with inv(to_asset))")
+    s.add_argument("--stress", default=None, help="MANIFEST whose pairs are the stress subset")
+    s.add_argument("--baseline", choices=("clean-target", "source"), default=None,
+                   help="score a built-in baseline instead of PRED_DIR")
+    s.add_argument("--quiet", action="store_true")
     return p
 
 

@@ -23,3 +23,12 @@ EPS_WEIGHT = 1e-12        # below this a weight sum counts as zero
 
 # --- outer surface (geometry/outer.py) ------------------------------------------------------
 OUTER_PROBE_EPS = 1e-3    # probe offset along the normal, fraction of the bbox diagonal
+
+# --- evaluation ground truth and scoring (datagen/eval/; 3DShape2VecSet's protocol) ----------
+EVAL_SURFACE = 50000      # outer-surface samples per target (CD, F-score)
+EVAL_VOLUME = 50000       # uniform points in [-1, 1]^3 per target (IoU, SDF-RMSE)
+EVAL_NEAR_SIGMAS = (0.005, 0.05)   # near-surface noise, normalized units (half the points each)
+EVAL_OVERSAMPLE = 1.25    # first draw of outer-surface candidates, x the count wanted
+EVAL_TAU = 0.02           # F-score threshold, normalized units (strict <)
+EVAL_PRED_SAMPLES = 50000  # area samples of a predicted mesh
+WINDING_EXACT_MARGIN = 0.1    # fast winding numbers this close to 0.5 are recomputed exactly

@@ -27,6 +27,11 @@ Schema (every key optional unless marked; unknown keys are errors)::
                  offset = 0.001  wrap = true  radius_ratio = 0.25  extent = 0.95
                  point_dtype = "float32" | "float16"
     [shards]     pairs_per_shard = 64
+    [eval]       splits = []   surface = 50000   volume = 50000   near = 0   surface_mode = "outer" | "all"
+                     (evaluation ground truth, ``datagen/eval/truth.py``, in the pairs of the named
+                      splits: outer-surface samples, uniform points in [-1, 1]^3 with signed
+                      distance and inside flag, near-surface points; a count of 0 turns its set
+                      off, no splits turns it all off and the shards are as without [eval])
 
 Splits are resolved in file order; ``"rest"`` takes what earlier splits did not hold out.
 """
@@ -66,12 +71,15 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
                  "radius_ratio": ((float,), constants.CYLINDER_RADIUS_RATIO),
                  "extent": ((float,), constants.EXTENT), "point_dtype": ((str,), "float32")},
     "shards": {"pairs_per_shard": ((int,), 64)},
+    "eval": {"splits": ((list,), []), "surface": ((int,), constants.EVAL_SURFACE),
+             "volume": ((int,), constants.EVAL_VOLUME), "near": ((int,), 0), "surface_mode": ((str,), "outer")},
 }
 _FRAMES = {"mode": ((str,), "stride"), "count": ((int,), 4), "stride": ((int,), 30), "start": ((int,), 0)}
 _PROCEDURAL = {"count": ((int,), 4), "seed": ((int,), 0)}
 _SPLIT = {"characters": ((str, dict), "rest"), "motions": ((str, dict), "rest"), "max_sources": ((int,), -1)}
 _CHOICES = {("motions", "root_translation"): ("drop", "keep"), ("pairs", "skinning"): ("lbs", "dqs"),
-            ("geometry", "point_dtype"): ("float32", "float16"), ("source_frames", "mode"): ("stride", "random")}
+            ("geometry", "point_dtype"): ("float32", "float16"), ("source_frames", "mode"): ("stride", "random"),
+            ("eval", "surface_mode"): ("outer", "all")}
 
 
 def _check_table(where: str, table: dict, spec: dict) -> dict:
@@ -108,6 +116,7 @@ class Manifest:
     pairs: dict
     geometry: dict
     shards: dict
+    eval: dict
     text_sha256: str
 
     @property
@@ -117,6 +126,14 @@ class Manifest:
     @property
     def base(self) -> Path:
         return self.path.parent
+
+    def eval_for(self, split: str) -> dict | None:
+        """The ground truth the pairs of ``split`` carry: ``{surface, volume, near, surface_mode}``,
+        None when ``[eval] splits`` does not name the split or every count is 0."""
+        e = self.eval
+        if split not in e["splits"] or not (e["surface"] or e["volume"] or e["near"]):
+            return None
+        return {k: e[k] for k in ("surface", "volume", "near", "surface_mode")}
 
 
 def load_manifest(path: str | os.PathLike) -> Manifest:
@@ -164,6 +181,13 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
         raise ConfigError("[characters] needs globs or procedural")
     if not sec["motions"]["globs"] and not sec["motions"]["procedural"]:
         raise ConfigError("[motions] needs globs or procedural = true")
+    ev = sec["eval"]
+    unknown = [x for x in ev["splits"] if not isinstance(x, str) or x not in sec["splits"]]
+    if unknown:
+        raise ConfigError(f"eval.splits {unknown} are not among the splits {sorted(sec['splits'])}")
+    for key in ("surface", "volume", "near"):
+        if ev[key] < 0:
+            raise ConfigError(f"eval.{key} must be >= 0 (0 turns it off), got {ev[key]}")
     return Manifest(path=path.resolve(), text_sha256=hashlib.sha256(raw).hexdigest(), **sec)
 
 
@@ -477,6 +501,13 @@ def estimate_pair_bytes(geometry: dict, n_joints: int = 67) -> int:
     return n * per_point + a * (4 + 3 * item) + c * 4 * item + n_joints * (6 + 6 + 1 + 16) * 4 + 512
 
 
+def estimate_eval_bytes(eval: dict | None) -> int:
+    """Stored bytes of one pair's ground truth (``Manifest.eval_for``; None: 0)."""
+    if not eval:
+        return 0
+    return eval["surface"] * 24 + (eval["volume"] + eval["near"]) * (12 + 4) + (eval["volume"] + eval["near"]) // 8
+
+
 def cmd_plan(args) -> int:
     plan = make_plan(load_manifest(args.manifest))
     m = plan.manifest
@@ -485,14 +516,17 @@ def cmd_plan(args) -> int:
     for ident, reason in plan.input_errors.items():
         print(f"  unreadable input {ident}: {reason}")
     per_pair = estimate_pair_bytes(m.geometry)
-    total = 0
+    total = total_bytes = 0
     for split in m.splits:
         shards = [s for s in plan.shards if s.split == split]
         n_src = sum(len(s.sources) for s in shards)
         n_pairs = sum(len(s.pair_ids) for s in shards)
         total += n_pairs
+        split_bytes = n_pairs * (per_pair + estimate_eval_bytes(m.eval_for(split)))
+        total_bytes += split_bytes
         print(f"  split {split:>12}: {n_pairs} pairs from {n_src} sources in {len(shards)} shards, "
-              f"~{n_pairs * per_pair / 2**20:.1f} MiB")
-    print(f"  total: {total} pairs, ~{total * per_pair / 2**20:.1f} MiB ({per_pair / 2**20:.2f} MiB per pair)")
+              f"~{split_bytes / 2**20:.1f} MiB" + (" with ground truth" if m.eval_for(split) else ""))
+    print(f"  total: {total} pairs, ~{total_bytes / 2**20:.1f} MiB ({per_pair / 2**20:.2f} MiB per pair"
+          " without ground truth)")
     return 0
 

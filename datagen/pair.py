@@ -17,7 +17,9 @@ Stages (paper sections 3.2, 3.4, 3.5; supplement A.2, B.1), each a pure function
    barycentric coordinates) carried to the target pose by the same skinning, plus the
    anchor's offset from that point rotated with the triangle;
 10. completion anchors: FPS continuation over the clean target points seeded with the
-    target anchors; ``completion_dist`` their distance at selection.
+    target anchors; ``completion_dist`` their distance at selection;
+11. evaluation ground truth on the clean target, when the pair's split asks for it
+    (``eval/truth.py``).
 
 Everything up to stage 9 runs in the asset's world coordinates; the per-pair ``N`` is applied at
 the end (``to_asset = inv(N)``). The source work (stages 3-7) is done once per source and reused
@@ -35,6 +37,7 @@ import numpy as np
 from . import constants
 from .assets.character import Character
 from .assets.motion import Pose
+from .eval import truth
 from .geometry import correspond, cylinders, fps, normalize, sampling, skinning
 from .geometry.transforms import apply, kabsch
 from .record import PairRecord
@@ -54,11 +57,13 @@ class PairParams:
     radius_ratio: float = constants.CYLINDER_RADIUS_RATIO
     extent: float = constants.EXTENT
     skinning: str = "lbs"
+    eval: truth.TruthParams | None = None  # ground truth (stage 11); None: none
 
     @classmethod
-    def from_manifest(cls, geometry: dict, skinning: str) -> "PairParams":
+    def from_manifest(cls, geometry: dict, skinning: str, eval: dict | None = None) -> "PairParams":
+        """``eval``: ``Manifest.eval_for(split)``."""
         keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "radius_ratio", "extent")
-        return cls(**{k: geometry[k] for k in keys}, skinning=skinning)
+        return cls(**{k: geometry[k] for k in keys}, skinning=skinning, eval=truth.TruthParams.from_config(eval))
 
 
 @dataclass(slots=True)
@@ -179,7 +184,7 @@ def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
 
 def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng: np.random.Generator,
               ids: dict, timer: StageTimer | None = None) -> PairRecord:
-    """Stages 1 (target side), 2, 4 (target), 8-10 for one target ``pose`` of ``src``.
+    """Stages 1 (target side), 2, 4 (target), 8-11 for one target ``pose`` of ``src``.
 
     ids : the record's identity fields (pair_id, split, character, source_motion, source_frame,
     target_motion, target_frame).
@@ -192,7 +197,11 @@ def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng
     with timer("sample"):
         tpts, tnrm, _, _ = sampling.sample_surface(verts_t, c.faces, params.n_points, rng)
     with timer("target"):
-        return _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids)
+        record = _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids)
+    if params.eval is not None:
+        with timer("eval_truth"):
+            truth.attach(record, verts_t, c.faces, params.eval, rng)
+    return record
 
 
 def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairRecord:

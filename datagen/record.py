@@ -9,6 +9,13 @@ Normals are unit vectors in the same frame. Points are stored as ``(x, y, z, nx,
 Sizes: ``n`` surface points (32768), ``a`` anchors (4096), ``c`` completion anchors (512),
 ``k`` joints (the character's skeleton).
 
+Evaluation ground truth (``optional`` fields, ``datagen/eval/truth.py``): present only in the
+shards of splits the manifest's ``[eval]`` asks for, each set only when its size is not 0 (the
+shard's schema metadata records the sizes): ``s`` outer-surface samples (50000), ``u`` uniform
+points in ``[-1, 1]^3`` (50000), ``m`` near-surface points (0: off). All on the **clean target
+mesh in the same normalized frame**; signed distances are negative inside (generalized winding
+number > 0.5), their magnitude the exact unsigned distance to the mesh.
+
 Shards are byte-deterministic, so nothing measured at run time is stored: wrap seconds are
 reported in the build summary and by the audit, not in the record.
 """
@@ -24,12 +31,14 @@ import numpy as np
 class FieldSpec(NamedTuple):
     """How one record field is typed: ``kind`` is "str", "int", "float", "array" (fixed shape,
     sizes from the pair parameters) or "joint" (first axis = the skeleton's k); ``shape`` uses
-    the symbols n, a, c, k."""
+    the symbols n, a, c, k (and s, u, m). An ``optional`` field is a column only when the size
+    of its first axis is not 0 (the evaluation ground truth); its record value is None then."""
 
     kind: str
     dtype: str
     shape: tuple
     doc: str
+    optional: bool = False
 
 
 #: Every field, its type and meaning: declared once; ``shards/schema.py`` derives the Arrow
@@ -60,6 +69,16 @@ FIELDS: dict[str, FieldSpec] = {
     "bone_rigid": FieldSpec("joint", "float32", ("k", 4, 4), "rigid motion per bone, source -> target, normalized frame"),
     "to_asset": FieldSpec("array", "float64", (4, 4), "normalized frame -> asset world coordinates (source pose)"),
     "wrap_faces": FieldSpec("int", "int32", (), "face count of the alpha wrap (0 when wrap is off)"),
+    "eval_surface": FieldSpec("array", "float32", ("s", 6), "points + unit normals on the clean target's outer "
+                              "surface (or all of it: schema metadata eval.surface_mode)", True),
+    "eval_volume": FieldSpec("array", "float32", ("u", 3), "uniform points in [-1, 1]^3", True),
+    "eval_sdf": FieldSpec("array", "float32", ("u",), "signed distance of eval_volume to the clean target "
+                          "(negative inside: winding number > 0.5; magnitude: exact distance)", True),
+    "eval_inside": FieldSpec("array", "bool", ("u",), "eval_sdf < 0", True),
+    "eval_near": FieldSpec("array", "float32", ("m", 3), "outer-surface samples plus Gaussian noise (first half "
+                           "sigma 0.005, second half 0.05)", True),
+    "eval_near_sdf": FieldSpec("array", "float32", ("m",), "signed distance of eval_near (as eval_sdf)", True),
+    "eval_near_inside": FieldSpec("array", "bool", ("m",), "eval_near_sdf < 0", True),
 }
 
 
@@ -92,6 +111,13 @@ class PairRecord:
     bone_rigid: np.ndarray
     to_asset: np.ndarray
     wrap_faces: int
+    eval_surface: np.ndarray | None = None
+    eval_volume: np.ndarray | None = None
+    eval_sdf: np.ndarray | None = None
+    eval_inside: np.ndarray | None = None
+    eval_near: np.ndarray | None = None
+    eval_near_sdf: np.ndarray | None = None
+    eval_near_inside: np.ndarray | None = None
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -574,8 +574,9 @@ def _rebase_globs(globs: list[str], base: Path, new_base: Path) -> list[str]:
 def stress_manifest_text(manifest, chosen: list[dict], out_path: Path, count: int) -> str:
     """A resolved manifest of the chosen pairs.
 
-    The input manifest's sections, unchanged except ``[dataset] name`` (+ ``_stress``) and the
-    globs (rebased on the output's folder), plus ``[pairs] explicit``: one inline table per
+    The input manifest's sections, unchanged except ``[dataset] name`` (+ ``_stress``), the
+    globs (rebased on the output's folder) and ``[eval] splits`` (the chosen pairs' splits: a
+    stress set is scored, so its shards carry ground truth), plus ``[pairs] explicit``: one inline table per
     pair, in rank order, ``{ pair_id, split, character, source = { motion, frame }, target =
     { motion, frame }, target_index }``: exactly a ``manifest.PairSpec``. The split is the
     pair's own, so the seeds derived from (split, source) give the same bytes as that split.
@@ -585,7 +586,8 @@ def stress_manifest_text(manifest, chosen: list[dict], out_path: Path, count: in
     base, new_base = manifest.base, out_path.resolve().parent
     secs = {"dataset": dict(manifest.dataset, name=manifest.dataset["name"] + "_stress"),
             "characters": dict(manifest.characters), "motions": dict(manifest.motions),
-            "pairs": dict(manifest.pairs), "geometry": dict(manifest.geometry), "shards": dict(manifest.shards)}
+            "pairs": dict(manifest.pairs), "geometry": dict(manifest.geometry), "shards": dict(manifest.shards),
+            "eval": dict(manifest.eval, splits=sorted({r["split"] for r in chosen}))}
     for key in ("characters", "motions"):
         secs[key]["globs"] = _rebase_globs(secs[key]["globs"], base, new_base)
     if secs["characters"]["procedural"] is None:
@@ -612,7 +614,7 @@ def stress_manifest_text(manifest, chosen: list[dict], out_path: Path, count: in
                  "target_index": int(r["target_index"])}
         lines.append("  " + _toml_value(entry) + ",")
     lines.append("]")
-    for name in ("geometry", "shards"):
+    for name in ("geometry", "shards", "eval"):
         lines += ["", f"[{name}]"] + [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in secs[name].items()]
     return "\n".join(lines) + "\n"
 

@@ -44,6 +44,7 @@ class ShardTask:
     pair_timeout: float = 300.0
     exclude: dict[str, dict] = field(default_factory=dict)  # pair id -> failure row (crash/timeout)
     failpoints: str = ""           # test-only: the coordinator's DATAGEN_FAILPOINT (see child.py)
+    eval: dict | None = None       # ground truth of this shard's split (Manifest.eval_for), None: none
 
     @property
     def path(self) -> Path:
@@ -177,7 +178,7 @@ def make_tasks(plan, out_dir: str, pair_timeout: float) -> list[ShardTask]:
             motions={c: plan.motions[c] for c in clips},
             pairs_cfg=m.pairs, motions_cfg=m.motions, strict_weights=m.characters["strict_weights"],
             geometry=m.geometry, seed=m.seed, manifest_hash=manifest_hash, pair_timeout=pair_timeout,
-            failpoints=os.environ.get("DATAGEN_FAILPOINT", "")))
+            failpoints=os.environ.get("DATAGEN_FAILPOINT", ""), eval=m.eval_for(sh.split)))
     return tasks
 
 

@@ -54,7 +54,7 @@ def build_shard(task, journal=None) -> dict:
     journal = journal or _Journal(os.devnull)
     fail_at = _failpoints(task.failpoints)
     geo = task.geometry
-    params = PairParams.from_manifest(geo, task.pairs_cfg["skinning"])
+    params = PairParams.from_manifest(geo, task.pairs_cfg["skinning"], task.eval)
     split = task.name.split("/", 1)[0]
     timer = StageTimer()
     sources = [SourceSpec.from_dict(d) for d in task.sources]
@@ -94,7 +94,7 @@ def build_shard(task, journal=None) -> dict:
                 fail(p, timer.current or "pair", e)
 
     meta = SchemaMeta(geo["n_points"], geo["n_anchors"], geo["n_completion"], geo["point_dtype"],
-                      task.manifest_hash)
+                      task.manifest_hash, params.eval and params.eval.config())
     with timer("write"):
         info = write_shard(records, task.path, meta)
     failures.sort(key=lambda f: f["pair_id"])

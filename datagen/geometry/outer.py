@@ -50,6 +50,33 @@ def winding_number(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray,
     return np.asarray(fn(v, f, q), dtype=np.float64)
 
 
+def winding_number_decided(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray,
+                           margin: float = constants.WINDING_EXACT_MARGIN) -> np.ndarray:
+    """Winding numbers on the exact side of 0.5: the fast approximation everywhere (queries in
+    Morton order: ~1.5x faster), recomputed exactly where it lies within ``margin`` of 0.5.
+
+    The fast value errs by ~5e-3 just off a character's surface (measured on Xbot), so every
+    ``w > 0.5`` decision equals the exact one; an ambiguous query (near an open boundary, on an
+    open sheet's back) costs one exact sum over all faces.
+
+    vertices : (v, 3) float, faces : (f, 3) int, queries : (q, 3) float -> (q,) float64.
+    """
+    from .correspond import morton_order
+
+    q = np.ascontiguousarray(queries, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 3:
+        raise ValueError(f"queries must be (q, 3), got {q.shape}")
+    w = np.zeros(len(q))
+    if len(q) == 0:
+        return w
+    order = morton_order(q)
+    w[order] = winding_number(vertices, faces, q[order])
+    near = np.flatnonzero(np.abs(w - 0.5) < margin)
+    if len(near):
+        w[near] = winding_number(vertices, faces, q[near], exact=True)
+    return w
+
+
 def probe_eps(vertices: np.ndarray) -> float:
     """Default probe offset: ``constants.OUTER_PROBE_EPS`` of the bounding-box diagonal.
     vertices : (v, 3) float."""

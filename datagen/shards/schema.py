@@ -14,7 +14,10 @@ With ``point_dtype="float16"`` the point-like float32 arrays (``FLOAT16_FIELDS``
 float16 (0.5 mm quantization on a 1 m character); ``bone_rigid`` and ``to_asset`` keep their dtype.
 
 Schema-level metadata (key ``b"datagen"``, one JSON object) in every file: schema version,
-manifest hash, project version, CGAL version, point dtype and the n/a/c sizes.
+manifest hash, project version, CGAL version, point dtype and the n/a/c sizes. Shards with the
+evaluation ground truth add ``eval`` = ``{"surface": s, "volume": u, "near": m, "surface_mode":
+"outer" | "all"}`` and the ``optional`` columns whose size is not 0; without it (``eval`` absent)
+a shard has neither, so its bytes do not change.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ FLOAT16_FIELDS = frozenset({
 POINT_DTYPES = ("float32", "float16")
 
 _ARROW_TYPES = {
-    "str": pa.string(), "int32": pa.int32(), "int64": pa.int64(), "float16": pa.float16(),
+    "str": pa.string(), "bool": pa.bool_(), "int32": pa.int32(), "int64": pa.int64(), "float16": pa.float16(),
     "float32": pa.float32(), "float64": pa.float64(),
 }
 
@@ -67,29 +70,43 @@ class SchemaMeta:
     n_completion: int = constants.N_COMPLETION
     point_dtype: str = "float32"
     manifest_hash: str = ""
+    eval: dict | None = None  # the ground truth's sizes and surface mode; None: no ground truth
 
     def schema(self) -> pa.Schema:
         return arrow_schema(self.n_points, self.n_anchors, self.n_completion, self.point_dtype,
-                            manifest_hash=self.manifest_hash)
+                            manifest_hash=self.manifest_hash, eval=self.eval)
 
     @classmethod
     def from_schema(cls, schema: pa.Schema) -> "SchemaMeta":
         """Inverse of ``schema()`` (reads the ``b"datagen"`` metadata); ValueError when absent."""
         meta = schema_metadata(schema)
         return cls(int(meta["n_points"]), int(meta["n_anchors"]), int(meta["n_completion"]),
-                   str(meta["point_dtype"]), str(meta.get("manifest_hash", "")))
+                   str(meta["point_dtype"]), str(meta.get("manifest_hash", "")), meta.get("eval"))
 
 
-def _sizes(n_points: int, n_anchors: int, n_completion: int) -> dict[str, int]:
+#: the ground truth's sizes: size symbol -> key of the ``eval`` metadata
+EVAL_SIZES = {"s": "surface", "u": "volume", "m": "near"}
+SURFACE_MODES = ("outer", "all")
+
+
+def _sizes(n_points: int, n_anchors: int, n_completion: int, eval: dict | None = None) -> dict[str, int]:
     sizes = {"n": n_points, "a": n_anchors, "c": n_completion}
     for sym, v in sizes.items():
         if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
             raise ValueError(f"pair size {sym}={v!r}: expected a positive integer")
+    ev = {} if eval is None else eval
+    if not isinstance(ev, dict) or (ev and ev.get("surface_mode") not in SURFACE_MODES):
+        raise ValueError(f"eval={eval!r}: expected None or {{surface, volume, near, surface_mode in {SURFACE_MODES}}}")
+    for sym, key in EVAL_SIZES.items():
+        v = ev.get(key, 0)
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"eval.{key}={v!r}: expected an integer >= 0")
+        sizes[sym] = v
     return {k: int(v) for k, v in sizes.items()}
 
 
 def field_shape(name: str, sizes: dict[str, int]) -> tuple[int, ...]:
-    """Concrete shape of field ``name``: symbols n/a/c replaced by ``sizes``, k by -1 (per row)."""
+    """Concrete shape of field ``name``: symbols n/a/c/s/u/m replaced by ``sizes``, k by -1 (per row)."""
     spec = FIELDS[name]
     return tuple(-1 if s == "k" else sizes[s] if isinstance(s, str) else int(s) for s in spec.shape)
 
@@ -105,12 +122,15 @@ def stored_dtype(name: str, point_dtype: str) -> str:
 
 def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.N_ANCHORS,
                  n_completion: int = constants.N_COMPLETION, point_dtype: str = "float32",
-                 manifest_hash: str = "") -> pa.Schema:
+                 manifest_hash: str = "", eval: dict | None = None) -> pa.Schema:
     """The Arrow schema of a shard for pairs of ``n_points`` points, ``n_anchors`` anchors and
-    ``n_completion`` completion anchors; one field per ``FIELDS`` entry, in declaration order."""
-    sizes = _sizes(n_points, n_anchors, n_completion)
+    ``n_completion`` completion anchors, with the ground truth ``eval`` describes (see the module
+    docstring; None: none); one field per ``FIELDS`` entry present, in declaration order."""
+    sizes = _sizes(n_points, n_anchors, n_completion, eval)
     out = []
     for name, spec in FIELDS.items():
+        if spec.optional and sizes[spec.shape[0]] == 0:
+            continue
         dtype = stored_dtype(name, point_dtype)
         value = _ARROW_TYPES[dtype]
         if spec.kind in ("str", "int", "float"):
@@ -130,6 +150,8 @@ def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.
         "datagen_version": __version__, "cgal_version": cgal_version(), "point_dtype": point_dtype,
         "n_points": sizes["n"], "n_anchors": sizes["a"], "n_completion": sizes["c"],
     }
+    if eval:
+        meta["eval"] = {**{key: sizes[sym] for sym, key in EVAL_SIZES.items()}, "surface_mode": eval["surface_mode"]}
     return pa.schema(out, metadata={META_KEY: json.dumps(meta, sort_keys=True).encode()})
 
 
@@ -174,6 +196,8 @@ def record_to_row(record: PairRecord, schema: pa.Schema) -> dict:
         name = field.name
         spec = FIELDS[name]
         value = getattr(record, name)
+        if value is None and spec.optional:
+            raise ValueError(f"pair {record.pair_id!r} field {name}: missing (the shard's schema has ground truth)")
         if spec.kind == "str":
             if not isinstance(value, str):
                 raise ValueError(f"pair {record.pair_id!r} field {name}: got {type(value).__name__}, expected str")

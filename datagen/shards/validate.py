@@ -14,6 +14,10 @@ Checks (the name printed with each problem):
   applied to source_proj), ``target_bones`` (= bone_rigid applied to source_bones), ``extent``
   (every coordinate in [-1, 1]), ``to_asset`` (affine, invertible), ``skinning`` (lbs | dqs),
   ``split`` (= the index's split), ``unique_pair_id`` (over the folder).
+- Ground truth, in shards whose metadata has ``eval`` (its columns are then part of ``schema``
+  and ``shape``): ``finite``, ``unit_normals`` and ``extent`` of ``eval_surface``, ``extent``
+  of ``eval_volume``, ``eval_sign`` (``eval_inside`` = ``eval_sdf < 0``, the same for the
+  near-surface set).
 """
 
 from __future__ import annotations
@@ -40,7 +44,8 @@ TO_ASSET_MAX_COND = 1e12                             # condition number above wh
 SKINNING = ("lbs", "dqs")
 
 _COORD_FIELDS = ("source_points", "target_points", "source_proj", "target_proj", "target_anchors",
-                 "completion_anchors", "source_bones", "target_bones")
+                 "completion_anchors", "source_bones", "target_bones", "eval_surface", "eval_volume")
+_EVAL_SIGNS = (("eval_sdf", "eval_inside"), ("eval_near_sdf", "eval_near_inside"))
 
 
 class Problem(NamedTuple):
@@ -74,7 +79,7 @@ def _check_fixed(cols: dict, point_dtype: str, n_points: int) -> list[tuple[int,
                 out.append((r, name, "finite", f"{int(bad[r].sum())} non-finite values"))
     f = {k: (v.astype(np.float64) if isinstance(v, np.ndarray) and v.dtype.kind == "f" else v) for k, v in cols.items()}
     tol = NORMAL_TOL[point_dtype]
-    for name in ("source_points", "target_points"):
+    for name in ("source_points", "target_points", "eval_surface"):
         if name in f:
             err = np.abs(np.linalg.norm(f[name][..., 3:], axis=-1) - 1.0)  # (rows, n)
             err = np.where(np.isfinite(err), err, 0.0).max(1)  # (rows,)
@@ -111,6 +116,12 @@ def _check_fixed(cols: dict, point_dtype: str, n_points: int) -> list[tuple[int,
                 out.append((r, "to_asset", "to_asset", f"last row {m[3].tolist()}, expected [0, 0, 0, 1]"))
             elif np.linalg.cond(m) > TO_ASSET_MAX_COND:
                 out.append((r, "to_asset", "to_asset", f"not invertible (condition number {np.linalg.cond(m):.3g})"))
+    for sdf, inside in _EVAL_SIGNS:
+        if sdf in f and inside in f:
+            bad = f[inside] != (f[sdf] < 0)  # (rows, u)
+            for r in _bad_rows(bad.any(1)):
+                out.append((r, inside, "eval_sign", f"{int(bad[r].sum())} of {bad.shape[1]} points have "
+                            f"{inside} != ({sdf} < 0)"))
     if "skinning" in f:
         for r, s in enumerate(f["skinning"]):
             if s not in SKINNING:
@@ -229,7 +240,8 @@ def _check_schema(name: str, schema: pa.Schema) -> tuple[list[Problem], dict | N
         return [Problem(name, None, None, "schema_version",
                         f"schema version {meta.get('schema_version')!r}, expected {SCHEMA_VERSION}")], None
     try:
-        expected = arrow_schema(meta["n_points"], meta["n_anchors"], meta["n_completion"], meta["point_dtype"])
+        expected = arrow_schema(meta["n_points"], meta["n_anchors"], meta["n_completion"], meta["point_dtype"],
+                                eval=meta.get("eval"))
     except (KeyError, ValueError, TypeError) as e:
         return [Problem(name, None, None, "metadata", f"bad sizes or point dtype in metadata: {e!r}")], None
     out = []
