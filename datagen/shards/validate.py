@@ -118,7 +118,7 @@ def _check_fixed(cols: dict, point_dtype: str, n_points: int) -> list[tuple[int,
                 out.append((r, "to_asset", "to_asset", f"not invertible (condition number {np.linalg.cond(m):.3g})"))
     for sdf, inside in _EVAL_SIGNS:
         if sdf in f and inside in f:
-            bad = f[inside] != (f[sdf] < 0)  # (rows, u)
+            bad = (f[inside] != (f[sdf] < 0)) & np.isfinite(f[sdf])  # (rows, u); NaN: reported as finite
             for r in _bad_rows(bad.any(1)):
                 out.append((r, inside, "eval_sign", f"{int(bad[r].sum())} of {bad.shape[1]} points have "
                             f"{inside} != ({sdf} < 0)"))
