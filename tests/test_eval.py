@@ -301,6 +301,28 @@ def test_shards_carry_ground_truth_only_where_asked_and_validate(built):
     assert "eval" not in schema_metadata(train) and not any(n.startswith("eval") for n in train.names)
 
 
+def test_other_readers_read_the_ground_truth(built, tmp_path, monkeypatch):
+    import datasets
+    import duckdb
+    import polars as pl
+
+    from datagen.reader import PairDataset
+
+    path = built / "on" / "test" / "shard-00000.parquet"
+    want = pq.read_table(path, columns=["eval_inside", "eval_sdf"]).to_pylist()
+    monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    ds = datasets.load_dataset("parquet", data_files=str(path), split="train", cache_dir=str(tmp_path / "hfc"))
+    assert ds[1]["eval_inside"] == want[1]["eval_inside"]
+    assert pl.read_parquet(path, columns=["eval_inside"])["eval_inside"].to_list()[2] == want[2]["eval_inside"]
+    [(n, inside)] = duckdb.sql(f"select count(distinct r), sum(b::int) from (select pair_id as r, unnest(eval_inside) "
+                               f"as b from '{path}')").fetchall()
+    assert (n, inside) == (3, sum(sum(r["eval_inside"]) for r in want))
+    sample = next(iter(PairDataset(built / "on", split="test", columns=["eval_inside", "eval_sdf"], shuffle=False)))
+    assert sample["eval_inside"].dtype.is_floating_point is False and sample["eval_inside"].shape == (20000,)
+    assert np.array_equal(sample["eval_inside"].numpy(), sample["eval_sdf"].numpy() < 0)
+
+
 def test_ground_truth_leaves_every_other_column_unchanged(built):
     from datagen.shards.schema import schema_metadata
 
@@ -370,7 +392,7 @@ def test_clean_target_baseline_scores_the_ceiling_and_source_scores_worse(built)
 def test_eval_cli_scores_lists_missing_and_records_failures(built, tmp_path):
     from datagen.audit.report import load_build
     from datagen.cli import main as cli
-    from datagen.eval.report import baseline_meshes, safe_id
+    from datagen.eval.report import baseline_meshes, evaluate, safe_id
 
     ids = pq.read_table(built / "on" / "test" / "shard-00000.parquet", columns=["pair_id"]).column(0).to_pylist()
     plan, _ = load_build(built / "on")
@@ -392,6 +414,8 @@ def test_eval_cli_scores_lists_missing_and_records_failures(built, tmp_path):
     assert summary[0].startswith("subset,pairs,scored,missing,failed,cd_mean") and summary[1].startswith("full,3,1,1,1,")
     page = (out / "report.html").read_text()
     assert "Plotly.newPlot" in page and ids[2] in page and "1 failed pairs" in page
+    _, _, notes = evaluate(built / "on", pred_dir=pred, n_samples=2000, n_worst=0)  # forgot --frame asset
+    assert any("--frame asset" in n for n in notes) and any("nobody" in n for n in notes)
     assert cli(["eval", str(pred), "--gt", str(built / "on"), "--out", str(out), "--baseline", "source"]) == 1
     assert cli(["eval", str(pred), "--gt", str(built / "off"), "--out", str(out)]) == 1  # no ground truth
 

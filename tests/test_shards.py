@@ -15,7 +15,7 @@ import pytest
 
 import datagen
 from datagen.cli import main as cli_main
-from datagen.record import FIELDS
+from datagen.record import FIELDS as ALL_FIELDS
 from datagen.shards import (FLOAT16_FIELDS, SCHEMA_VERSION, SchemaMeta, arrow_schema, marker_valid, read_marker,
                             row_to_arrays, schema_metadata, shard_name, table_to_arrays, temp_files, write_failures,
                             write_index, write_marker, write_shard)
@@ -23,6 +23,9 @@ from datagen.shards.validate import Problem, synthetic_record, validate_dir
 
 N, A, C = 64, 16, 8
 META = SchemaMeta(N, A, C, "float32", "manifest-hash-123")
+
+# the columns of every shard (the optional evaluation ground truth is tested in test_eval.py)
+FIELDS = {k: v for k, v in ALL_FIELDS.items() if not v.optional}
 
 
 def records(count: int, seed: int = 0, split: str = "train", start: int = 0) -> list:

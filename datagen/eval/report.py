@@ -49,6 +49,7 @@ from . import metrics as M
 
 N_WORST = 10            # pairs shown in 3D
 VIEW_POINTS = 6000      # ground-truth samples drawn per view
+FAR_OUTSIDE = 1.5       # |coordinate| of a prediction beyond which the run notes a frame mix-up
 METRICS = ("cd", "f_score", "precision", "recall", "iou", "sdf_rmse")
 SUMMARY_METRICS = ("cd", "f_score", "iou", "sdf_rmse")
 LABELS = {"cd": "CD", "f_score": "F-score", "iou": "IoU", "sdf_rmse": "SDF-RMSE"}
@@ -219,6 +220,7 @@ def evaluate(gt_dir: Path, split: str = "test", pred_dir: Path | None = None, ba
     views: list[View] = []
     notes: list[str] = []
     matched: set[str] = set()
+    far: list[str] = []  # pairs whose prediction reaches far outside [-1, 1]^3
     for shard_name, mode, gts in read_ground_truth(gt_dir, split):
         meshes = baseline_meshes(plan, shard_name, {g["pair_id"] for g in gts}, baseline) if plan else {}
         for gt in gts:
@@ -244,10 +246,12 @@ def evaluate(gt_dir: Path, split: str = "test", pred_dir: Path | None = None, ba
                     verts, faces = load_prediction(files[0])
                     if frame == "asset":
                         verts = apply(similarity_inverse(gt["to_asset"]), verts)
+                if np.abs(verts).max() > FAR_OUTSIDE:
+                    far.append(pid)
                 gt_arrays = {k: gt[k] for k in ("eval_surface", "eval_volume", "eval_sdf", "eval_inside") if k in gt}
                 scores = M.score_mesh(verts, faces, gt_arrays, derive_rng(0, "eval", pid), tau, n_samples, mode)
-            except (PredictionError, ValueError) as e:
-                row.update(status="failed", reason=str(e))
+            except Exception as e:  # the pair's failure, with its reason; the rest is scored
+                row.update(status="failed", reason=str(e) if isinstance(e, PredictionError) else f"{type(e).__name__}: {e}")
                 continue
             row.update({k: (None if v != v else v) for k, v in scores.items()})
             if log:
@@ -264,6 +268,10 @@ def evaluate(gt_dir: Path, split: str = "test", pred_dir: Path | None = None, ba
     if unmatched:
         notes.append(f"{len(unmatched)} prediction file name(s) match no pair of split {split!r}: "
                      + ", ".join(unmatched[:10]) + (" ..." if len(unmatched) > 10 else ""))
+    if far:
+        hint = "" if frame == "asset" else " (asset coordinates? then --frame asset)"
+        notes.append(f"{len(far)} prediction(s) reach beyond {FAR_OUTSIDE:g} in the normalized frame, where the "
+                     f"ground truth lies in [-0.95, 0.95]^3{hint}: " + ", ".join(far[:5]) + (" ..." if len(far) > 5 else ""))
     absent = stress - {r["pair_id"] for r in rows}
     if absent:
         notes.append(f"{len(absent)} stress pair(s) are not in the ground truth's split {split!r}")
