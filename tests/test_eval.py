@@ -444,3 +444,29 @@ def test_stress_manifest_builds_with_ground_truth_and_is_flagged(built, tmp_path
     sub = {d["subset"]: d for d in summarize(rows)}
     assert sub["stress"]["pairs"] == sub["stress"]["scored"] == 1 and sub["full"]["pairs"] == 3
     assert sub["stress"]["iou_mean"] >= 0.999
+
+
+def test_test_full_manifest_builds_with_ground_truth_on_a_real_character(tmp_path, monkeypatch):
+    """manifests/test_full.toml as shipped (its [eval], [pairs], [geometry]) over Xbot and one real
+    clip instead of data/ (absent here), one source: built, validated, its ceiling scored."""
+    from conftest import realdata_file
+
+    from datagen.cli import main as cli
+    from datagen.eval.report import evaluate
+
+    xbot, clip = realdata_file("Xbot.glb"), realdata_file("mixamo_test_freebvh.bvh")
+    text = (Path(__file__).parents[1] / "manifests" / "test_full.toml").read_text()
+    text = text.replace('globs = ["../data/mixamo/characters/*.fbx", "../data/humanrig/**/*.glb"]', f'globs = ["{xbot}"]')
+    text = text.replace('globs = ["../data/motions/**/*.bvh"]', f'globs = ["{clip}"]')
+    text = text.replace("motions = { last = 25 }\n", "motions = { last = 25 }\nmax_sources = 1\n")
+    assert text.count(str(xbot)) == 1 and "max_sources" in text
+    (tmp_path / "m.toml").write_text(text)
+    monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
+    assert cli(["build", str(tmp_path / "m.toml"), "--out", str(tmp_path / "s"), "--quiet"]) == 0
+    assert cli(["validate", str(tmp_path / "s")]) == 0
+    table = pq.read_table(tmp_path / "s" / "test" / "shard-00000.parquet", columns=["eval_surface", "eval_inside"])
+    assert table.num_rows == 1 and len(table.column("eval_surface")[0]) == 50000 * 6
+    rows, _, _ = evaluate(tmp_path / "s", baseline="clean-target", n_worst=0)
+    # F: 1 up to slivers of outer surface (inner parts poking through the body) far smaller than
+    # the sample spacing: 2 of 50k predicted samples have no ground-truth sample within tau here
+    assert rows[0]["f_score"] >= 0.9999 and rows[0]["iou"] >= 0.999 and rows[0]["sdf_rmse"] < 1e-3
