@@ -75,7 +75,7 @@ FIELDS: dict[str, FieldSpec] = {
     "eval_sdf": FieldSpec("array", "float32", ("u",), "signed distance of eval_volume to the clean target "
                           "(negative inside: winding number > 0.5; magnitude: exact distance)", True),
     "eval_inside": FieldSpec("array", "bool", ("u",), "eval_sdf < 0", True),
-    "eval_near": FieldSpec("array", "float32", ("m", 3), "outer-surface samples plus Gaussian noise (first half "
+    "eval_near": FieldSpec("array", "float32", ("m", 3), "surface samples as eval_surface plus Gaussian noise (first half "
                            "sigma 0.005, second half 0.05)", True),
     "eval_near_sdf": FieldSpec("array", "float32", ("m",), "signed distance of eval_near (as eval_sdf)", True),
     "eval_near_inside": FieldSpec("array", "bool", ("m",), "eval_near_sdf < 0", True),

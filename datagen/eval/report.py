@@ -255,8 +255,8 @@ def evaluate(gt_dir: Path, split: str = "test", pred_dir: Path | None = None, ba
                 continue
             row.update({k: (None if v != v else v) for k, v in scores.items()})
             if log:
-                log(f"eval [{len(rows)}] {pid}: CD {row['cd']:.4f}, F {row['f_score']:.3f}, IoU {row['iou']:.3f}, "
-                    f"SDF-RMSE {row['sdf_rmse']:.4f} ({time.perf_counter() - t0:.2f} s)")
+                log(f"eval [{len(rows)}] {pid}: " + ", ".join(f"{LABELS[k]} {_fmt(row[k])}" for k in SUMMARY_METRICS)
+                    + f" ({time.perf_counter() - t0:.2f} s)")
             if n_worst and row["cd"] is not None and (len(views) < n_worst or row["cd"] > views[-1].row["cd"]):
                 dv, df, _ = _decimate(verts, faces, np.zeros(len(faces)), MAX_VIEW_FACES)
                 surf = gt.get("eval_surface", np.zeros((0, 6)))
