@@ -84,7 +84,8 @@ def score_mesh(vertices: np.ndarray, faces: np.ndarray, gt: dict, rng: np.random
     out = dict.fromkeys(("cd", "f_score", "precision", "recall", "iou", "sdf_rmse"), float("nan"))
     vol = gt.get("eval_volume")
     if "eval_surface" in gt:
-        pred_pts, _, w_vol = truth.surface_samples(vertices, faces, n_samples, rng, surface_mode, vol)
+        pred_pts, _, w_vol = truth.surface_samples(vertices, faces, n_samples, rng, surface_mode, vol,
+                                                   constants.EVAL_PRED_OVERSAMPLE)
         out.update(chamfer_f_score(np.asarray(gt["eval_surface"])[:, :3], pred_pts, tau))
     else:
         w_vol = None

@@ -7,8 +7,8 @@ Per pair, in the pair's normalized frame (``record.py``):
   ``eps = geometry.outer.probe_eps`` (1e-3 of the diagonal), is at most 0.5. Real characters
   are overlapping closed parts (Xbot: 31 % of the area inside other parts); a mesh extracted
   from a field has no inner surface, so inner samples would bias CD. Candidates are
-  oversampled (``constants.EVAL_OVERSAMPLE``, then the observed keep rate) and the first ``s``
-  outer ones kept. ``surface_mode = "all"`` keeps every sample.
+  oversampled (``constants.EVAL_OVERSAMPLE``, then from the observed keep rate) and the first
+  ``s`` outer ones kept. ``surface_mode = "all"`` keeps every sample.
 - ``eval_volume`` (u, 3): uniform in ``[-1, 1]^3``; ``eval_sdf`` (u,): ``signed_distance``;
   ``eval_inside`` (u,): ``eval_sdf < 0``.
 - optionally ``eval_near`` (m, 3) = outer samples + Gaussian noise (first half sigma 0.005,
@@ -87,12 +87,14 @@ def signed_distance(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray
 
 
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator,
-                    mode: str = "outer", queries: np.ndarray | None = None):
+                    mode: str = "outer", queries: np.ndarray | None = None,
+                    oversample: float = constants.EVAL_OVERSAMPLE):
     """``count`` area-uniform samples of the outer surface (``mode="outer"``) or of all of it.
 
     vertices : (v, 3) float, faces : (f, 3) int; rng : the only randomness.
     queries : (q, 3) float, optional: points whose winding numbers are wanted too (computed in
       the first candidate round, sharing its tree build).
+    oversample : candidates of the first round per sample wanted (later rounds: from the keep rate).
     Returns points (count, 3) float64, normals (count, 3) float64 unit, and the (q,) winding
     numbers of ``queries`` (None when not given). ValueError when the outer surface is too
     small to give ``count`` samples in ``MAX_DRAWS`` rounds.
@@ -109,7 +111,7 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np
     eps = outer.probe_eps(v)
     pts, nrms, w_extra = [], [], None
     kept = drawn = 0
-    m = math.ceil(count * constants.EVAL_OVERSAMPLE)  # the first draw; then from the keep rate
+    m = math.ceil(count * oversample)  # the first draw; then from the keep rate
     for _ in range(MAX_DRAWS):
         p, n, _, _ = sample_surface(v, f, m, rng)
         q = np.concatenate([p + eps * n, extra if w_extra is None else extra[:0]])  # (m [+ q], 3)
