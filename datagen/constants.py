@@ -16,7 +16,8 @@ EXTENT = 0.95             # source and target fit in [-EXTENT, EXTENT]^3 after n
 # the eval ground truth are not counted) ----------------------------------------------------
 COST_SOURCE_SECONDS = 0.627   # wrap 0.491 + correspond 0.103 + fps, sample, cylinders, skin
 COST_PAIR_SECONDS = 0.104     # target skin + sample + target stage + shard write
-COST_MACHINE = "bench/pair.py on one core of a 2-core x86_64 machine (Xbot, 49k faces)"
+COST_EVAL_SECONDS = 1.30      # ground truth per pair with [eval] on (bench/eval.py, Xbot)
+COST_MACHINE = "bench/pair.py and bench/eval.py on one core of a 2-core x86_64 machine (Xbot, 49k faces)"
 
 # --- loaders --------------------------------------------------------------------------------
 MAX_INFLUENCES = 8        # dense top-N skin influences kept per vertex
@@ -46,3 +47,13 @@ OUTER_CONTACT_EPS = 1e-6
 # exact winding number on 8000 posed samples, where the test thresholds integers at 0.5.
 OUTER_FAST_ACCURACY = 1.0
 SAMPLE_OUTER_MAX_ROUNDS = 16   # outer.sample_outer gives up (ValueError) after this many rounds
+
+# --- evaluation ground truth and scoring (datagen/eval/; 3DShape2VecSet's protocol) ----------
+EVAL_SURFACE = 50000      # outer-surface samples per target (CD, F-score)
+EVAL_VOLUME = 50000       # uniform points in [-1, 1]^3 per target (IoU, SDF-RMSE)
+EVAL_NEAR_SIGMAS = (0.005, 0.05)   # near-surface noise, normalized units (half the points each)
+EVAL_OVERSAMPLE = 1.5     # first draw of outer candidates on a target, x the count (characters hide ~1/3)
+EVAL_PRED_OVERSAMPLE = 1.05  # the same on a prediction (mostly one closed surface); later draws: the keep rate
+EVAL_TAU = 0.02           # F-score threshold, normalized units (strict <)
+EVAL_PRED_SAMPLES = 50000  # area samples of a predicted mesh
+WINDING_EXACT_MARGIN = 0.1    # fast winding numbers this close to 0.5 are recomputed exactly

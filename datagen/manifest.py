@@ -42,6 +42,11 @@ Schema (every key optional unless marked; unknown keys are errors)::
                       the character's faces hidden inside other parts at the bind pose,
                       ``geometry/outer.py``; "all" samples every face)
     [shards]     pairs_per_shard = 64
+    [eval]       splits = []   surface = 50000   volume = 50000   near = 0   surface_mode = "outer" | "all"
+                     (evaluation ground truth, ``datagen/eval/truth.py``, in the pairs of the named
+                      splits: outer-surface samples, uniform points in [-1, 1]^3 with signed
+                      distance and inside flag, near-surface points; a count of 0 turns its set
+                      off, no splits turns it all off and the shards are as without [eval])
 
 Splits are resolved in file order; ``"rest"`` takes what earlier splits did not hold out. Own
 clips are clips like the others for the split rules (sorted among them by id); a character uses
@@ -86,13 +91,15 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
                  "extent": ((float,), constants.EXTENT), "point_dtype": ((str,), "float32"),
                  "target_surface": ((str,), "outer")},
     "shards": {"pairs_per_shard": ((int,), 64)},
+    "eval": {"splits": ((list,), []), "surface": ((int,), constants.EVAL_SURFACE),
+             "volume": ((int,), constants.EVAL_VOLUME), "near": ((int,), 0), "surface_mode": ((str,), "outer")},
 }
 _FRAMES = {"mode": ((str,), "stride"), "count": ((int,), 4), "stride": ((int,), 30), "start": ((int,), 0)}
 _PROCEDURAL = {"count": ((int,), 4), "seed": ((int,), 0)}
 _SPLIT = {"characters": ((str, dict), "rest"), "motions": ((str, dict), "rest"), "max_sources": ((int,), -1)}
 _CHOICES = {("motions", "root_translation"): ("drop", "keep"), ("pairs", "skinning"): ("lbs", "dqs"),
             ("geometry", "point_dtype"): ("float32", "float16"), ("source_frames", "mode"): ("stride", "random"),
-            ("geometry", "target_surface"): ("outer", "all")}
+            ("geometry", "target_surface"): ("outer", "all"), ("eval", "surface_mode"): ("outer", "all")}
 
 
 def _check_table(where: str, table: dict, spec: dict) -> dict:
@@ -129,6 +136,7 @@ class Manifest:
     pairs: dict
     geometry: dict
     shards: dict
+    eval: dict
     text_sha256: str
 
     @property
@@ -138,6 +146,14 @@ class Manifest:
     @property
     def base(self) -> Path:
         return self.path.parent
+
+    def eval_for(self, split: str) -> dict | None:
+        """The ground truth the pairs of ``split`` carry: ``{surface, volume, near, surface_mode}``,
+        None when ``[eval] splits`` does not name the split or every count is 0."""
+        e = self.eval
+        if split not in e["splits"] or not (e["surface"] or e["volume"] or e["near"]):
+            return None
+        return {k: e[k] for k in ("surface", "volume", "near", "surface_mode")}
 
 
 def load_manifest(path: str | os.PathLike) -> Manifest:
@@ -187,6 +203,13 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
         raise ConfigError("[motions] needs globs, procedural = true or own_clips = true")
     if not 0 <= sec["motions"]["fps"] < float("inf"):
         raise ConfigError(f"motions.fps must be > 0 (or 0: each clip's own key rate), got {sec['motions']['fps']}")
+    ev = sec["eval"]
+    unknown = [x for x in ev["splits"] if not isinstance(x, str) or x not in sec["splits"]]
+    if unknown:
+        raise ConfigError(f"eval.splits {unknown} are not among the splits {sorted(sec['splits'])}")
+    for key in ("surface", "volume", "near"):
+        if ev[key] < 0:
+            raise ConfigError(f"eval.{key} must be >= 0 (0 turns it off), got {ev[key]}")
     return Manifest(path=path.resolve(), text_sha256=hashlib.sha256(raw).hexdigest(), **sec)
 
 
@@ -571,6 +594,13 @@ def check_inputs(plan: Plan) -> None:
         raise ConfigError(f"no input: found no {' and no '.join(missing)} ({why})")
 
 
+def estimate_eval_bytes(eval: dict | None) -> int:
+    """Stored bytes of one pair's ground truth (``Manifest.eval_for``; None: 0)."""
+    if not eval:
+        return 0
+    return eval["surface"] * 24 + (eval["volume"] + eval["near"]) * (12 + 4) + (eval["volume"] + eval["near"]) // 8
+
+
 def cmd_plan(args) -> int:
     plan = make_plan(load_manifest(args.manifest))
     check_inputs(plan)
@@ -581,24 +611,31 @@ def cmd_plan(args) -> int:
     for ident, reason in plan.input_errors.items():
         print(f"  unreadable input {ident}: {reason}")
     per_pair = estimate_pair_bytes(m.geometry)
-    total = 0
+    total = total_bytes = 0
     for split in m.splits:
         shards = [s for s in plan.shards if s.split == split]
         n_src = sum(len(s.sources) for s in shards)
         n_pairs = sum(len(s.pair_ids) for s in shards)
         total += n_pairs
+        split_bytes = n_pairs * (per_pair + estimate_eval_bytes(m.eval_for(split)))
+        total_bytes += split_bytes
         print(f"  split {split:>12}: {n_pairs} pairs from {n_src} sources in {len(shards)} shards, "
-              f"~{n_pairs * per_pair / 2**20:.1f} MiB")
-    print(f"  total: {total} pairs, ~{total * per_pair / 2**20:.1f} MiB ({per_pair / 2**20:.2f} MiB per pair)")
+              f"~{split_bytes / 2**20:.1f} MiB" + (" with ground truth" if m.eval_for(split) else ""))
+    print(f"  total: {total} pairs, ~{total_bytes / 2**20:.1f} MiB ({per_pair / 2**20:.2f} MiB per pair"
+          " without ground truth)")
     n_sources = sum(len(s.sources) for s in plan.shards)
-    print(f"  estimate: ~{estimate_core_hours(n_sources, total):.3g} core-hours ({n_sources} sources x "
-          f"{constants.COST_SOURCE_SECONDS:g} s + {total} pairs x {constants.COST_PAIR_SECONDS:g} s, "
-          f"from {constants.COST_MACHINE})")
+    n_eval = sum(len(sh.pair_ids) for sh in plan.shards if m.eval_for(sh.split))
+    print(f"  estimate: ~{estimate_core_hours(n_sources, total, n_eval):.3g} core-hours ({n_sources} sources x "
+          f"{constants.COST_SOURCE_SECONDS:g} s + {total} pairs x {constants.COST_PAIR_SECONDS:g} s"
+          + (f" + {n_eval} ground truths x {constants.COST_EVAL_SECONDS:g} s" if n_eval else "")
+          + f", from {constants.COST_MACHINE})")
     return 0
 
 
-def estimate_core_hours(n_sources: int, n_pairs: int) -> float:
-    """Core-hours of a build of ``n_sources`` sources and ``n_pairs`` pairs by the cost model of
-    ``constants`` (per-stage seconds of bench/pair.py)."""
-    return (n_sources * constants.COST_SOURCE_SECONDS + n_pairs * constants.COST_PAIR_SECONDS) / 3600.0
+def estimate_core_hours(n_sources: int, n_pairs: int, n_eval: int = 0) -> float:
+    """Core-hours of a build of ``n_sources`` sources and ``n_pairs`` pairs, ``n_eval`` of them
+    with ground truth, by the cost model of ``constants`` (per-stage seconds of bench/pair.py and
+    bench/eval.py)."""
+    return (n_sources * constants.COST_SOURCE_SECONDS + n_pairs * constants.COST_PAIR_SECONDS
+            + n_eval * constants.COST_EVAL_SECONDS) / 3600.0
 

@@ -72,6 +72,7 @@ class ShardTask:
     force: bool = False            # rebuild even when complete
     exclude: dict[str, dict] = field(default_factory=dict)  # pair id -> failure row (crash/timeout)
     failpoints: str = ""           # test-only: the coordinator's DATAGEN_FAILPOINT (see child.py)
+    eval: dict | None = None       # ground truth of this shard's split (Manifest.eval_for), None: none
 
     @property
     def path(self) -> Path:
@@ -412,7 +413,8 @@ def make_tasks(plan, out_dir: str, pair_timeout: float, lock: bool = True, lock_
             pairs_cfg=m.pairs, motions_cfg=m.motions, strict_weights=m.characters["strict_weights"],
             geometry=m.geometry, seed=m.seed, manifest_hash=manifest_hash,
             task_hash=task_hash(manifest_hash, sh.name, sources), pair_timeout=pair_timeout,
-            lock=lock, lock_timeout=lock_timeout, force=force, failpoints=os.environ.get("DATAGEN_FAILPOINT", "")))
+            lock=lock, lock_timeout=lock_timeout, force=force, failpoints=os.environ.get("DATAGEN_FAILPOINT", ""),
+            eval=m.eval_for(sh.split)))
     return tasks
 
 
