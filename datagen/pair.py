@@ -210,7 +210,7 @@ def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng
         record = _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids)
     if params.eval is not None:
         with timer("eval_truth"):
-            truth.attach(record, verts_t, c.faces, params.eval, rng)
+            truth.attach(record, verts_t, skinner.character.faces, params.eval, rng)
     return record
 
 

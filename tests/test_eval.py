@@ -331,7 +331,7 @@ def test_ground_truth_leaves_every_other_column_unchanged(built):
     assert off.num_rows == 3 and on.select(off.column_names).equals(off)
     m_on, m_off = schema_metadata(on.schema), schema_metadata(off.schema)
     del m_on["eval"]
-    assert {**m_on, "manifest_hash": ""} == {**m_off, "manifest_hash": ""}
+    assert {**m_on, "manifest_hash": "", "task_hash": ""} == {**m_off, "manifest_hash": "", "task_hash": ""}
 
 
 def test_validate_reports_bad_ground_truth(built, tmp_path):
@@ -457,9 +457,9 @@ def test_test_full_manifest_builds_with_ground_truth_on_a_real_character(tmp_pat
     xbot, clip = realdata_file("Xbot.glb"), realdata_file("mixamo_test_freebvh.bvh")
     text = (Path(__file__).parents[1] / "manifests" / "test_full.toml").read_text()
     text = text.replace('globs = ["../data/mixamo/characters/*.fbx", "../data/humanrig/**/*.glb"]', f'globs = ["{xbot}"]')
-    text = text.replace('globs = ["../data/motions/**/*.bvh"]', f'globs = ["{clip}"]')
+    text = text.replace('globs = ["../data/motions/**/*.bvh", "../data/motions/**/*.fbx"]', f'globs = ["{clip}"]')
     text = text.replace("motions = { last = 25 }\n", "motions = { last = 25 }\nmax_sources = 1\n")
-    assert text.count(str(xbot)) == 1 and "max_sources" in text
+    assert text.count(str(xbot)) == 1 and text.count(str(clip)) == 1 and "max_sources" in text
     (tmp_path / "m.toml").write_text(text)
     monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
     assert cli(["build", str(tmp_path / "m.toml"), "--out", str(tmp_path / "s"), "--quiet"]) == 0
