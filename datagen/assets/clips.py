@@ -324,16 +324,10 @@ class _Channel:
 
 
 def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None]:
-    from .gltf import _Buffers, _joint_names, check_extensions, node_local, parse_container, scene_graph
-    from .readers import joint_at_or_above, read_asset
+    from .gltf import _joint_names, open_gltf
+    from .readers import joint_at_or_above
 
-    data, sha = read_asset(path)
-    doc, binchunk = parse_container(data, path)
-    check_extensions(doc, path)
-    bufs = _Buffers(doc, binchunk, path)
-    nodes = doc.get("nodes", [])
-    parent, order = scene_graph(doc, path)
-    local = np.stack([node_local(nd, i, path) for i, nd in enumerate(nodes)]) if nodes else np.zeros((0, 4, 4))
+    sha, binary, doc, bufs, nodes, parent, order, local = open_gltf(path)
     anims = doc.get("animations", [])
     if not isinstance(anims, list):
         raise AssetFormatError(path, "'animations' is not a list")
@@ -351,7 +345,7 @@ def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples |
                    [max((c.times[-1] for c in ch), default=0.0) for ch in trs],
                    [np.concatenate([c.times for c in ch]) if ch else np.zeros(0) for ch in trs],
                    [len({c.node for c in ch}) for ch in trs], [ign for _, ign in decoded], path)
-    file = ClipFile(source=path, sha256=sha, format="glb" if data[:4] == b"glTF" else "gltf", clips=infos,
+    file = ClipFile(source=path, sha256=sha, format="glb" if binary else "gltf", clips=infos,
                     node_ids=np.asarray(jnodes, dtype=np.int64), joint_names=_joint_names(nodes, jnodes),
                     parents=parents, rest=rest_all[0])
     if request is None:

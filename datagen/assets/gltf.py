@@ -36,6 +36,7 @@ import os
 import struct
 import urllib.parse
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -418,14 +419,33 @@ def load_gltf(path: str | os.PathLike, strict: bool = False, scene: int | None =
         raise AssetFormatError(path, f"malformed glTF ({type(e).__name__}: {e})") from e
 
 
-def _load_gltf(path: str, strict: bool, scene: int | None) -> Character:
+class OpenedGltf(NamedTuple):
+    """A parsed glTF file: its bytes' sha256, JSON, buffers, nodes, node tree (parent (N,) int,
+    -1 for roots; a parent-first order) and node local matrices (N, 4, 4)."""
+
+    sha256: str
+    binary: bool
+    doc: dict
+    bufs: "_Buffers"
+    nodes: list
+    parent: np.ndarray
+    order: list[int]
+    locals: np.ndarray
+
+
+def open_gltf(path: str) -> OpenedGltf:
+    """Read, parse and check a .glb / .gltf file (what the character and the clip readers share)."""
     data, sha = read_asset(path)
     doc, binchunk = parse_container(data, path)
     check_extensions(doc, path)
-    bufs = _Buffers(doc, binchunk, path)
     nodes = doc.get("nodes", [])
     parent, order = scene_graph(doc, path)
     locals_ = np.stack([node_local(nd, i, path) for i, nd in enumerate(nodes)]) if nodes else np.zeros((0, 4, 4))
+    return OpenedGltf(sha, data[:4] == b"glTF", doc, _Buffers(doc, binchunk, path), nodes, parent, order, locals_)
+
+
+def _load_gltf(path: str, strict: bool, scene: int | None) -> Character:
+    sha, binary, doc, bufs, nodes, parent, order, locals_ = open_gltf(path)
     g_rest = world_transforms(locals_, parent, order)  # (N, 4, 4)
 
     # nodes of the chosen scene, depth-first
@@ -583,7 +603,7 @@ def _load_gltf(path: str, strict: bool, scene: int | None) -> Character:
     base = np.stack([g_rest[parent[nd]] if parent[nd] >= 0 else np.eye(4) for nd in jnodes])
     inverse_bind = np.linalg.inv(bind)
     report = {
-        "format": "glb" if data[:4] == b"glTF" else "gltf",
+        "format": "glb" if binary else "gltf",
         "naming": detect_convention(names) or "other",
         "skins": len(skins),
         "skin_bind_conflicts": conflicts,
