@@ -420,13 +420,13 @@ def test_eval_cli_scores_lists_missing_and_records_failures(built, tmp_path):
     assert cli(["eval", str(pred), "--gt", str(built / "off"), "--out", str(out)]) == 1  # no ground truth
 
 
-def test_stress_manifest_builds_with_ground_truth_and_is_flagged(built, tmp_path):
+def test_stress_manifest_builds_with_ground_truth_and_is_flagged(built, tmp_path, monkeypatch):
     from datagen.audit.report import cmd_select_stress
     from datagen.cli import main as cli
     from datagen.eval.report import evaluate, stress_ids, summarize
     from datagen.shards.validate import validate_dir
 
-    os.environ["DATAGEN_CACHE"] = str(built / "cache")
+    monkeypatch.setenv("DATAGEN_CACHE", str(built / "cache"))
     stress = tmp_path / "stress.toml"
     assert cmd_select_stress(Namespace(manifest=str(built / "on.toml"), count=1, out=str(stress))) == 0
     doc = tomllib.loads(stress.read_text())
