@@ -15,3 +15,4 @@ find_package(nanobind CONFIG REQUIRED)
 
 add_subdirectory(cgal_wrap)    # alpha wrapping (CGAL >= 6): the cgal_wrap package
 add_subdirectory(stream_copy)  # datagen._stream_copy
+add_subdirectory(pair_kernels) # datagen._pair_kernels

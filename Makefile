@@ -12,7 +12,8 @@ setup: $(STAMP)
 # re-run setup only when what it builds from changes
 $(STAMP): pyproject.toml requirements.lock scripts/setup.sh scripts/setup-cgal.sh CMakeLists.txt \
           $(wildcard cgal_wrap/CMakeLists.txt cgal_wrap/*.cpp cgal_wrap/*.hpp) \
-          $(wildcard stream_copy/CMakeLists.txt stream_copy/*.cpp stream_copy/*.hpp)
+          $(wildcard stream_copy/CMakeLists.txt stream_copy/*.cpp stream_copy/*.hpp) \
+          $(wildcard pair_kernels/CMakeLists.txt pair_kernels/*.cpp pair_kernels/*.hpp)
 	bash scripts/setup.sh
 	touch $@
 

@@ -33,11 +33,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import constants
+from . import _pair_kernels, constants
 from .assets.character import Character
 from .assets.motion import Pose
 from .geometry import correspond, cylinders, fps, normalize, outer, sampling, skinning
-from .geometry.transforms import apply, kabsch
+from .geometry.transforms import apply
 from .record import PairRecord
 from .wrap import wrap_mesh
 
@@ -92,6 +92,8 @@ class Skinner:
         op = skinning.LinearBlendSkinner if method == "lbs" else skinning.DualQuaternionSkinner
         self._op = op(c.vertices, c.skin_joints, c.skin_weights, c.n_joints)  # built once per mesh
         self._hidden: np.ndarray | None = None
+        self._parts: outer.ClosedParts | None = None
+        self._query: correspond.MeshQuery | None = None
 
     def globals(self, pose: Pose) -> np.ndarray:
         """(p, k, 4, 4) joint world transforms of the poses (deltas on the bind pose)."""
@@ -108,6 +110,19 @@ class Skinner:
         if self._hidden is None:
             self._hidden = outer.bind_hidden_faces(self.character.vertices, self.character.faces)
         return self._hidden
+
+    def outer_parts(self) -> outer.ClosedParts:
+        """The character's closed parts (``outer.ClosedParts`` of the bind pose), found on first use."""
+        if self._parts is None:
+            self._parts = outer.ClosedParts(self.character.vertices, self.character.faces)
+        return self._parts
+
+    def mesh_query(self, vertices: np.ndarray) -> correspond.MeshQuery:
+        """Closest points on the mesh posed as ``vertices`` (v, 3): the hierarchy built at the bind
+        pose on first use, refitted to each pose."""
+        if self._query is None:
+            self._query = correspond.MeshQuery(self.character.vertices, self.character.faces)
+        return self._query.refit(vertices)
 
 
 @dataclass(slots=True, eq=False)
@@ -161,8 +176,7 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
     with timer("sample"):
         pts, nrm, _, _ = sampling.sample_surface(wv, wf, params.n_points, rng)
     with timer("correspond"):
-        query = correspond.MeshQuery(verts, c.faces)
-        _, face_idx, bary, _ = query.closest(pts)
+        _, face_idx, bary, _ = skinner.mesh_query(verts).closest(pts)
         bone = correspond.dominant_joint(c.skin_joints, c.skin_weights, c.faces, face_idx, bary, c.n_joints)
     with timer("fps"):
         start = int(rng.integers(params.n_points))
@@ -176,16 +190,11 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
 
 
 def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
-    """Rotation taking each source triangle to its target triangle (Kabsch on the corners and
-    the unit normal). src_tri, tgt_tri : (m, 3, 3) -> (m, 3, 3)."""
-    def frame_points(tri):
-        c = tri - tri.mean(axis=1, keepdims=True)  # (m, 3, 3) centred corners
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        length = np.linalg.norm(n, axis=1, keepdims=True)
-        n = n / np.where(length == 0, 1.0, length) * np.sqrt(length)  # normal, edge-length units
-        return np.concatenate([c, n[:, None]], axis=1)  # (m, 4, 3)
-
-    return kabsch(frame_points(src_tri), frame_points(tgt_tri))
+    """Rotation taking each source triangle to its target triangle: the least-squares rotation
+    (Kabsch, here Horn's quaternion in ``pair_kernels/transfer.cpp``) between the centred corners
+    plus the unit normal in edge-length units. src_tri, tgt_tri : (m, 3, 3) -> (m, 3, 3)."""
+    return np.asarray(_pair_kernels.triangle_rotations(np.ascontiguousarray(src_tri, dtype=np.float64),
+                                                      np.ascontiguousarray(tgt_tri, dtype=np.float64)))
 
 
 def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng: np.random.Generator,
@@ -226,7 +235,8 @@ def sample_target(skinner: Skinner, vertices: np.ndarray, params: PairParams, rn
     if hidden is None or not hidden.any():
         pts, nrm, _, _ = sampling.sample_surface(vertices, c.faces, params.n_points, rng)
         return pts, nrm
-    return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=c.faces[~hidden])
+    return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=c.faces[~hidden],
+                              parts=skinner.outer_parts())
 
 
 def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairRecord:

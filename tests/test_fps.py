@@ -7,7 +7,6 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-import datagen.geometry.fps as fps_mod
 from datagen.geometry.fps import farthest_point_sampling, fps_continue, fps_reference
 from datagen.geometry.sampling import sample_surface
 
@@ -31,7 +30,7 @@ def test_start_index_honoured_and_equal_to_reference(start):
     assert idx.dtype == np.int64 and idx.shape == (1024,)
     assert idx[0] == start
     assert len(np.unique(idx)) == 1024
-    # fpsample compares float32 coordinates: identical to the float32 greedy loop
+    # squared float32 distances: identical to the float32 greedy loop
     assert np.array_equal(idx, fps_reference(pts, 1024, start, dtype=np.float32))
     cover, sep = _cover_and_separation(pts, idx)
     assert cover <= sep * (1 + 1e-6)
@@ -44,17 +43,27 @@ def test_agrees_with_float64_definition_away_from_ties():
     assert np.array_equal(idx, ref)
 
 
-def test_fallback_keeps_start_when_slot_replay_is_wrong(monkeypatch):
-    pts = _surface_points(4096, seed=3)
-    monkeypatch.setattr(fps_mod, "_kdline_slot", lambda p32, target, height: (target + 1) % len(p32))
-    idx = farthest_point_sampling(pts, 64, 10)
-    assert idx[0] == 10
-    assert np.array_equal(idx, fps_reference(pts, 64, 10, dtype=np.float32))
+def test_exact_ties_go_to_the_lowest_index_as_the_reference():
+    """A lattice (every distance repeats many times): the tree's maxima must break ties as np.argmax."""
+    g = np.arange(12, dtype=np.float64)
+    pts = np.stack(np.meshgrid(g, g, g[:6], indexing="ij"), axis=-1).reshape(-1, 3)  # 864 points
+    pts = pts[np.random.default_rng(8).permutation(len(pts))]
+    for start in (0, 17, 863):
+        idx = farthest_point_sampling(pts, 300, start)
+        assert np.array_equal(idx, fps_reference(pts, 300, start, dtype=np.float32))
+    seeds = pts[:40] + 0.5
+    idx, dist = fps_continue(pts, seeds, 200)
+    d = np.linalg.norm(pts[:, None] - seeds[None], axis=2).min(1)
+    for i in range(200):
+        j = int(np.argmax(d))
+        assert idx[i] == j and dist[i] == d[j]
+        d = np.minimum(d, np.linalg.norm(pts - pts[j], axis=1))
+        d[j] = -1.0
 
 
 def test_small_clouds_and_errors():
     pts = np.random.default_rng(0).random((20, 3))
-    idx = farthest_point_sampling(pts, 20, 5)  # below fpsample's 2**h: the exact loop
+    idx = farthest_point_sampling(pts, 20, 5)
     assert idx[0] == 5 and sorted(idx) == list(range(20))
     with pytest.raises(ValueError, match="start_idx"):
         farthest_point_sampling(pts, 3, 20)

@@ -1,9 +1,13 @@
 """Exact closest points on a triangle mesh and barycentric transfer (pair synthesis, stages 5, 9).
 
-Closest points come from libigl's AABB tree (``igl.AABB.squared_distance``): exact point-triangle
-distances, face index per query. ``trimesh.proximity.closest_point`` is not used: it is ~10x
-slower and ties candidates within an absolute 1e-8, which picks a wrong triangle for ~9 % of
-the queries on a small-unit mesh such as Xbot as trimesh loads it (1.8 cm tall).
+Closest points come from a bounding-volume hierarchy over the triangles (``pair_kernels/
+mesh_query.cpp``): exact point-triangle distances (Ericson's Voronoi-region walk), the lowest
+face index among exact ties, so the answer does not depend on the traversal. The hierarchy is
+built once per mesh connectivity and refitted to each pose (:meth:`MeshQuery.refit`: a
+character's posed sources reuse the tree built at its bind pose). ``trimesh.proximity.closest_point``
+is not used: it is ~10x slower and ties candidates within an absolute 1e-8, which picks a wrong
+triangle for ~9 % of the queries on a small-unit mesh such as Xbot as trimesh loads it (1.8 cm
+tall).
 
 Barycentric coordinates are computed here (not ``igl.barycentric_coordinates``) so that
 degenerate (zero-area) triangles get finite coordinates: the closest point of such a triangle
@@ -12,8 +16,9 @@ lies on its longest edge, and the coordinates put it there.
 
 from __future__ import annotations
 
-import igl
 import numpy as np
+
+from .. import _pair_kernels
 
 __all__ = [
     "MeshQuery",
@@ -98,20 +103,8 @@ def barycentric(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray)
     return bary
 
 
-def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
-    """Permutation sorting ``points`` (q, 3) along a Z-order (Morton) curve of their bounding box,
-    ``bits`` per axis. Returns (q,) int64. Each query's result does not depend on the order."""
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    cell = ((points - lo) / np.maximum(hi - lo, 1e-300) * (2**bits - 1)).astype(np.uint64)  # (q, 3)
-    code = np.zeros(len(points), dtype=np.uint64)
-    for b in range(bits):
-        for axis in range(3):
-            code |= ((cell[:, axis] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + axis)
-    return np.argsort(code, kind="stable")
-
-
 class MeshQuery:
-    """Closest-point queries on one triangle mesh; the AABB tree is built once.
+    """Closest-point queries on one triangle mesh; the hierarchy is built once.
 
     Parameters
     ----------
@@ -119,13 +112,23 @@ class MeshQuery:
     faces : (f, 3) int
 
     One posed source mesh is queried several times (surface samples, anchors): build one
-    ``MeshQuery`` and call :meth:`closest` for each query set.
+    ``MeshQuery`` and call :meth:`closest` for each query set; for the same faces in another
+    pose, :meth:`refit` the vertices instead of building anew.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         self.vertices, self.faces = _as_mesh(vertices, faces)
-        self._tree = igl.AABB()
-        self._tree.init(self.vertices, self.faces)
+        self._tree = _pair_kernels.TriangleBVH(self.vertices, self.faces)
+
+    def refit(self, vertices: np.ndarray) -> "MeshQuery":
+        """New positions (v, 3) float of the same vertices (a pose): the hierarchy is kept, its
+        bounds recomputed. Returns self."""
+        v = np.ascontiguousarray(vertices, dtype=np.float64)
+        if v.shape != self.vertices.shape:
+            raise ValueError(f"refit: vertices {v.shape}, the mesh has {self.vertices.shape}")
+        self._tree.refit(v)
+        self.vertices = v
+        return self
 
     def closest(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Exact closest points of ``queries`` on the mesh.
@@ -137,24 +140,19 @@ class MeshQuery:
         Returns
         -------
         points : (q, 3) float64, closest points on the mesh.
-        face_idx : (q,) int64, the face each closest point lies on (one of them on a tie).
+        face_idx : (q,) int64, the face each closest point lies on (the lowest index on a tie).
         bary : (q, 3) float64, coordinates of ``points`` in that face (>= 0, sum 1).
         dist : (q,) float64, Euclidean distance query -> closest point.
         """
         q = np.ascontiguousarray(queries, dtype=np.float64)
         if q.ndim != 2 or q.shape[1] != 3:
             raise ValueError(f"queries must be (q, 3), got {q.shape}")
-        if len(q) == 0:
-            return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
-        order = morton_order(q)  # spatially coherent queries walk the tree ~1.5x faster
-        sq, face_idx, points = self._tree.squared_distance(self.vertices, self.faces, q[order])
-        inv = np.empty_like(order)
-        inv[order] = np.arange(len(order))
-        sq, points = np.asarray(sq)[inv], np.asarray(points)[inv]
-        face_idx = np.asarray(face_idx, dtype=np.int64)[inv]
+        if not np.all(np.isfinite(q)):
+            raise ValueError("queries contain NaN or inf")
+        face_idx, points, sq = (np.asarray(a) for a in self._tree.closest(q))
         tri = self.vertices[self.faces[face_idx]]  # (q, 3 corners, 3)
         bary = barycentric(points, tri[:, 0], tri[:, 1], tri[:, 2])
-        return np.asarray(points), face_idx, bary, np.sqrt(np.maximum(sq, 0.0))
+        return points, face_idx, bary, np.sqrt(sq)
 
 
 def closest_points(
@@ -283,10 +281,15 @@ def dominant_joint(
     (query, joint); weights within ``WEIGHT_TIE_TOLERANCE`` of the row maximum tie, and a tie
     goes to the **lowest joint index**.
     """
-    rows, joints, sums = _skin_segments(joint_idx, weights, faces, face_idx, bary, n_joints)
-    q = len(np.asarray(face_idx))
-    first = np.searchsorted(rows, np.arange(q))  # (q,) first segment of each row
-    row_max = np.maximum.reduceat(sums, first)  # (q,)
-    cand = np.flatnonzero(sums >= row_max[rows] - WEIGHT_TIE_TOLERANCE)  # sorted by (row, joint)
-    _, pick = np.unique(rows[cand], return_index=True)  # first candidate of each row
-    return joints[cand[pick]].astype(np.int32)
+    j = np.ascontiguousarray(joint_idx, dtype=np.int64)
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    if j.shape != w.shape or j.ndim != 2:
+        raise ValueError(f"joint_idx and weights must both be (v, n), got {j.shape} and {w.shape}")
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    fi = np.ascontiguousarray(face_idx, dtype=np.int64)
+    b = np.ascontiguousarray(bary, dtype=np.float64)
+    if len(fi) == 0 or j.shape[1] == 0:
+        raise ValueError(f"need at least one query and one influence per vertex, got q={len(fi)}, n={j.shape[1]}")
+    if n_joints < 1:
+        raise ValueError(f"n_joints must be >= 1, got {n_joints}")
+    return np.asarray(_pair_kernels.dominant_joint(j, w, f, fi, b, int(n_joints), WEIGHT_TIE_TOLERANCE))

@@ -1,30 +1,25 @@
 """Exact greedy farthest-point sampling and its continuation (pair synthesis, stages 6, 10).
 
-``farthest_point_sampling`` runs fpsample's bucket FPS (QuickFPS, ``bucket_fps_kdline_sampling``),
-which is exact greedy FPS on float32 coordinates, in ~15 ms for 4096 of 32768 points. Its
-``start_idx`` is not honoured as documented: the wrapper builds the kd-tree by partitioning the
-point array **in place** and then starts from ``points[start_idx]`` of the *reordered* array.
-The tree build is deterministic (split on the widest bounding-box axis at the float32 mean,
-Hoare-style swaps, recursion to depth ``h``), so :func:`_kdline_slot` replays only the
-partitions on the path of the requested point (about 2n element moves) to find the slot it
-ends in, and that slot is passed as ``start_idx``. The result's first index is checked; if a
-different fpsample build ever reorders differently, an exact numpy loop is used instead (same
-result, ~10x slower), so the start is always honoured.
+Both run in the compiled kernels (``datagen._pair_kernels``, ``pair_kernels/fps.cpp``): a
+kd-tree over the cloud whose nodes keep the largest current distance of their points, so a new
+pick only visits the nodes it can bring closer (the bucket idea of QuickFPS), with every distance
+computed exactly as the plain loop computes it and ties to the lowest index: the result equals
+:func:`fps_reference` (the definition, a numpy loop ~10x slower).
 
-``fps_continue`` continues an FPS from seed points that are not part of the cloud: initial
-distances from a cKDTree over the seeds, then each step updates only the points within the
-current cover radius of the new point (all others cannot get closer), found with a cKDTree
-over the cloud.
+``farthest_point_sampling`` compares squared float32 distances (fpsample's convention, which the
+shards have always used); ``fps_continue`` continues from seed points that are not part of the
+cloud with float64 Euclidean distances: the distance to the nearest seed first (per tree leaf,
+the seeds within the bound that the seed nearest its first point gives), then each pick updates
+only the subtrees it can bring closer.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from .. import _pair_kernels
 
 __all__ = ["farthest_point_sampling", "fps_continue", "fps_reference"]
-
-KDLINE_HEIGHT = 7  # bucket tree height for fpsample (2**7 leaves), as QuickFPS suggests for ~32k
 
 
 def _check_points(points: np.ndarray, m: int) -> np.ndarray:
@@ -68,72 +63,27 @@ def fps_reference(points: np.ndarray, m: int, start_idx: int, dtype=np.float64) 
     return out
 
 
-def _kdline_slot(p32: np.ndarray, target: int, height: int) -> int:
-    """Slot of point ``target`` in fpsample's kd-line tree array after ``buildKDtree``.
-
-    p32 : (n, 3) float32 (the array fpsample sees). Replays ``KDTreeBase::divideTree`` /
-    ``planeSplit`` / ``qSelectMedian`` on the ranges that contain ``target``.
-    """
-    order = np.arange(len(p32))  # current arrangement of the range, as original indices
-    offset = 0
-    for _ in range(height):
-        count = len(order)
-        if count == 1:
-            break
-        sub = p32[order]  # (c, 3)
-        span = sub.max(axis=0) - sub.min(axis=0)  # float32, as computeBoundingBox
-        dim = int(np.argmax(span))  # first widest axis (strict '>' in findSplitDim)
-        vals = sub[:, dim]
-        # float32 running sum (std::accumulate through a float lambda), float32 division
-        split = np.float32(np.cumsum(vals, dtype=np.float32)[-1] / np.float32(count))
-        less = vals < split
-        lo_bad = np.flatnonzero(~less)  # left-to-right scan stops here
-        hi_bad = np.flatnonzero(less)[::-1]  # right-to-left scan stops here
-        k = min(len(lo_bad), len(hi_bad))
-        n_swap = int(np.count_nonzero(lo_bad[:k] < hi_bad[:k]))  # swaps happen while they cross
-        a, b = lo_bad[:n_swap], hi_bad[:n_swap]
-        new = order.copy()
-        new[a], new[b] = order[b], order[a]
-        n_less = int(np.count_nonzero(less))
-        lim = 1 if n_less == 0 else (count - 1 if n_less == count else n_less)
-        pos = int(np.flatnonzero(new == target)[0])
-        if pos < lim:
-            order = new[:lim]
-        else:
-            order = new[lim:]
-            offset += lim
-    return offset + int(np.flatnonzero(order == target)[0])
-
-
 def farthest_point_sampling(points: np.ndarray, m: int, start_idx: int) -> np.ndarray:
     """Exact greedy farthest-point sampling starting at ``start_idx``.
 
     Parameters
     ----------
-    points : (n, 3) float (compared in float32, as fpsample does)
+    points : (n, 3) float (compared in float32: squared float32 distances, as fpsample does)
     m : int, number of samples, 1 <= m <= n
     start_idx : int, index of the first sample (honoured exactly)
 
     Returns
     -------
     (m,) int64 indices into ``points``: ``out[0] == start_idx`` and each next index is the point
-    farthest from those before it. Hence the cover radius of the samples (max distance of any
-    point to its nearest sample) is <= their minimum pairwise separation. Exact ties may be
-    broken differently from :func:`fps_reference`.
+    farthest from those before it (ties: lowest index), as :func:`fps_reference` with float32.
+    Hence the cover radius of the samples (max distance of any point to its nearest sample) is
+    <= their minimum pairwise separation.
     """
     p = _check_points(points, m)
     n = len(p)
     if not 0 <= start_idx < n:
         raise ValueError(f"start_idx must lie in [0, {n}), got {start_idx}")
-    p32 = np.ascontiguousarray(p, dtype=np.float32)
-    if n >= 2**KDLINE_HEIGHT and m > 1:
-        import fpsample
-
-        slot = _kdline_slot(p32, int(start_idx), KDLINE_HEIGHT)
-        out = np.asarray(fpsample.bucket_fps_kdline_sampling(p32, m, KDLINE_HEIGHT, start_idx=slot))
-        if out[0] == start_idx and len(out) == m:
-            return out.astype(np.int64)
-    return fps_reference(p32, m, int(start_idx), dtype=np.float32)
+    return np.asarray(_pair_kernels.fps(np.ascontiguousarray(p, dtype=np.float32), int(m), int(start_idx)))
 
 
 def fps_continue(points: np.ndarray, seeds: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -153,26 +103,10 @@ def fps_continue(points: np.ndarray, seeds: np.ndarray, m: int) -> tuple[np.ndar
       exhausted (every point at distance 0) the remaining picks have distance 0.
     """
     p = np.ascontiguousarray(_check_points(points, m), dtype=np.float64)
-    s = np.asarray(seeds, dtype=np.float64)
+    s = np.ascontiguousarray(seeds, dtype=np.float64)
     if s.ndim != 2 or s.shape[1] != 3 or len(s) < 1:
         raise ValueError(f"seeds must be (s, 3) with s >= 1, got {s.shape}")
-    d, _ = cKDTree(s).query(p)  # (n,) distance to the nearest seed
-    d = np.asarray(d, dtype=np.float64)
-    tree = cKDTree(p)
-    idx = np.empty(m, dtype=np.int64)
-    dist = np.empty(m)
-    for i in range(m):
-        j = int(np.argmax(d))
-        r = d[j]
-        idx[i], dist[i] = j, max(r, 0.0)
-        d[j] = -1.0  # chosen: never again (distances are >= 0)
-        if r <= 0.0:
-            continue
-        # only points closer to p[j] than the cover radius r >= d can get closer; pad the radius
-        # so that kd-tree rounding never drops a point, then use the exact numpy distance
-        near = np.asarray(tree.query_ball_point(p[j], r * (1.0 + 1e-9) + 1e-300), dtype=np.int64)
-        near = near[d[near] > 0.0]
-        diff = p[near] - p[j]  # (b, 3)
-        dn = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        d[near] = np.minimum(d[near], dn)
-    return idx, dist
+    if not np.all(np.isfinite(s)):
+        raise ValueError("seeds contain NaN or inf")
+    idx, dist = _pair_kernels.fps_continue(p, s, int(m))
+    return np.asarray(idx), np.asarray(dist)

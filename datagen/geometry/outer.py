@@ -9,6 +9,14 @@ surface** when the generalized winding number (Jacobson et al. 2013) just outsid
 robust on open, overlapping and self-intersecting meshes; libigl's ``fast_winding_number``
 (Barill et al. 2018) evaluates it, ``exact=True`` sums the solid angles of every triangle.
 
+The winding number is a sum over the mesh's parts. On a **closed** part (every edge shared by
+two faces that traverse it in opposite directions, once coincident vertices are welded: UV
+seams split vertices, not surfaces) it is an integer off the surface, the signed number of
+crossings of any ray (:class:`ClosedParts`); :class:`OuterTest` counts those exactly with
+``pair_kernels/crossing.cpp`` (a grid of the triangles' projections along one axis, ~10x faster
+than the fast winding number) and evaluates only the open parts, if any, with libigl's
+hierarchy. Xbot is 95 closed parts, the procedural characters one.
+
 Used by the training targets (hidden faces decided once per character at the bind pose, then
 the samples the pose hides dropped: :func:`sample_outer`), the audit (outer surface per pose,
 :class:`OuterTest`) and the evaluation ground truth (outer samples per pose).
@@ -68,7 +76,8 @@ def contact_eps(vertices: np.ndarray) -> float:
 
 def outer_mask(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray,
                eps: float | None = None, exact: bool = False) -> np.ndarray:
-    """Which surface points lie on the outer surface.
+    """Which surface points lie on the outer surface, by libigl's winding number of the whole mesh
+    (the reference that :class:`OuterTest` is checked against).
 
     Parameters
     ----------
@@ -91,8 +100,8 @@ def hidden_faces(vertices: np.ndarray, faces: np.ndarray, eps: float | None = No
     """Faces whose centroid is on hidden surface (the outer test at each face's centroid, probing
     along the face normal). Degenerate faces (no normal) count as outer.
 
-    vertices : (v, 3) float, faces : (f, 3) int; eps, exact : see ``outer_mask``.
-    Returns (f,) bool, True for hidden faces.
+    vertices : (v, 3) float, faces : (f, 3) int; eps : see ``outer_mask``; exact : libigl's
+    exact winding number, else :class:`OuterTest`. Returns (f,) bool, True for hidden faces.
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -102,7 +111,11 @@ def hidden_faces(vertices: np.ndarray, faces: np.ndarray, eps: float | None = No
     ok = length > constants.EPS_LENGTH
     n[ok] /= length[ok, None]
     hidden = np.zeros(len(f), dtype=bool)
-    hidden[ok] = ~outer_mask(v, f, tri[ok].mean(axis=1), n[ok], eps, exact)
+    centroids = tri[ok].mean(axis=1)
+    if exact:
+        hidden[ok] = ~outer_mask(v, f, centroids, n[ok], eps, exact=True)
+    else:
+        hidden[ok] = ~OuterTest(v, f, eps)(centroids, n[ok])
     return hidden
 
 
@@ -122,41 +135,120 @@ def hidden_area_fraction(vertices: np.ndarray, faces: np.ndarray, hidden: np.nda
     return float(area[np.asarray(hidden, dtype=bool)].sum()) / total if total > 0 else 0.0
 
 
+class ClosedParts:
+    """The closed parts of a mesh, found once for its connectivity (a character's bind pose).
+
+    Vertices at exactly the same position are welded (``rep``: each vertex's representative, the
+    first of its position); a connected set of faces (sharing welded edges) is **closed** when
+    each of its edges is traversed once in each direction by exactly two of its faces, and
+    **open** otherwise (borders, non-manifold or inconsistently oriented edges).
+
+    vertices : (v, 3) float, faces : (f, 3) int.
+
+    Attributes: ``rep`` (v,) int64; ``closed`` (c,) int64 indices of the faces in closed parts,
+    ``closed_faces`` (c, 3) int64 those faces on the representatives, ``part`` (c,) int64 the
+    closed part of each; ``open`` (o,) int64 the other faces.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        _, first, inverse = np.unique(v, axis=0, return_index=True, return_inverse=True)
+        self.n_vertices = len(v)
+        self.rep = first[inverse.ravel()].astype(np.int64)  # (v,)
+        wf = self.rep[f]  # (f, 3) welded faces
+        m = len(f)
+        a, b = wf.ravel(), wf[:, [1, 2, 0]].ravel()  # (3f,) directed edges a -> b, face = i // 3
+        face = np.repeat(np.arange(m), 3)
+        key = np.minimum(a, b) * len(v) + np.maximum(a, b)  # undirected edge id
+        order = np.argsort(key, kind="stable")
+        key, fwd, face = key[order], (a < b)[order], face[order]
+        start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # (e,) first use of each edge
+        uses = np.diff(np.r_[start, len(key)])  # (e,)
+        forward = np.add.reduceat(fwd.astype(np.int64), start) if len(key) else np.zeros(0, np.int64)
+        good = (uses == 2) & (forward == 1) & (key[start] // len(v) != key[start] % len(v))
+        bad_faces = face[~np.repeat(good, uses)]  # faces on a border, non-manifold or flipped edge
+        # faces sharing an edge are connected (one edge of each pair of consecutive uses)
+        same = np.flatnonzero(key[1:] == key[:-1])
+        graph = coo_matrix((np.ones(len(same)), (face[same], face[same + 1])), shape=(m, m))
+        _, comp = connected_components(graph, directed=False)
+        closed_comp = np.ones(comp.max() + 1 if m else 0, dtype=bool)
+        closed_comp[comp[bad_faces]] = False
+        is_closed = closed_comp[comp] if m else np.zeros(0, bool)
+        self.closed = np.flatnonzero(is_closed)
+        self.open = np.flatnonzero(~is_closed)
+        self.closed_faces = np.ascontiguousarray(wf[self.closed])
+        self.part = comp[self.closed]
+        self._dup = np.flatnonzero(self.rep != np.arange(len(v)))  # welded-away vertices
+
+    def split(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The closed and open faces for ``vertices`` (v, 3) in a pose: a closed part whose welded
+        vertices no longer coincide (skinned apart) is open in that pose. Returns closed faces
+        (c', 3) int64 on the representatives and the open face indices (o',) int64."""
+        v = np.asarray(vertices)
+        if len(v) != self.n_vertices:
+            raise ValueError(f"vertices: {len(v)} rows, the mesh has {self.n_vertices}")
+        apart = self._dup[np.any(v[self._dup] != v[self.rep[self._dup]], axis=1)]
+        if not len(apart):
+            return self.closed_faces, self.open
+        broken = np.unique(self.part[np.isin(self.closed_faces, self.rep[apart]).any(axis=1)])
+        keep = ~np.isin(self.part, broken)
+        return self.closed_faces[keep], np.sort(np.r_[self.open, self.closed[~keep]])
+
+
 class OuterTest:
-    """The outer test (as :func:`outer_mask`) against one mesh, its hierarchy built once
-    (``igl.FastWindingNumberBVH``, order 2) for many query sets, at Barnes-Hut ``accuracy``
+    """The outer test (as :func:`outer_mask`) against one mesh, built once for many query sets:
+    exact crossing counts on its closed parts (``pair_kernels.CrossingGrid``) plus, for the open
+    faces if any, libigl's ``FastWindingNumberBVH`` (order 2) at Barnes-Hut ``accuracy``
     (default ``constants.OUTER_FAST_ACCURACY``; libigl's ``fast_winding_number`` uses 2).
 
     vertices : (v, 3) float, faces : (f, 3) int; eps : probe offset in mesh units (default
-    ``probe_eps(vertices)``).
+    ``probe_eps(vertices)``); parts : the mesh's :class:`ClosedParts` (found here when None; a
+    character passes the ones of its bind pose).
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, eps: float | None = None,
-                 accuracy: float = constants.OUTER_FAST_ACCURACY):
-        import igl
+                 accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None):
+        from .. import _pair_kernels
 
         v = np.ascontiguousarray(vertices, dtype=np.float64)
+        f = np.asarray(faces, dtype=np.int64)
         self.eps = probe_eps(v) if eps is None else float(eps)
         self.accuracy = float(accuracy)
-        self._bvh = igl.FastWindingNumberBVH()
-        self._bvh.init(v, np.ascontiguousarray(faces, dtype=np.int64), 2)
+        closed, open_ = (parts or ClosedParts(v, f)).split(v)
+        self._grid = _pair_kernels.CrossingGrid(v, closed)
+        self._bvh = None
+        if len(open_):
+            import igl
+
+            self._bvh = igl.FastWindingNumberBVH()
+            self._bvh.init(v, np.ascontiguousarray(f[open_]), 2)
+
+    def winding(self, queries: np.ndarray) -> np.ndarray:
+        """queries : (q, 3) float -> (q,) float64 winding numbers (integers on closed parts)."""
+        q = np.ascontiguousarray(queries, dtype=np.float64)
+        w = np.asarray(self._grid.winding(q), dtype=np.float64)
+        if self._bvh is not None and len(q):
+            w += np.asarray(self._bvh.winding_number(q, self.accuracy))
+        return w
 
     def __call__(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """points, normals : (n, 3) float (points on the mesh, unit normals) -> (n,) bool, True
         where ``w(points + eps * normals) <= 0.5``."""
         probes = np.asarray(points, dtype=np.float64) + self.eps * np.asarray(normals, dtype=np.float64)  # (n, 3)
-        if len(probes) == 0:
-            return np.zeros(0, dtype=bool)
-        w = self._bvh.winding_number(np.ascontiguousarray(probes), self.accuracy)  # (n,)
-        return np.asarray(w) <= 0.5
+        return self.winding(probes) <= 0.5
 
 
 def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator,
                  sample_faces: np.ndarray | None = None, eps: float | None = None,
-                 accuracy: float = constants.OUTER_FAST_ACCURACY) -> tuple[np.ndarray, np.ndarray]:
+                 accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """``n`` area-uniform samples on the outer surface of the mesh (rejection sampling).
 
-    Samples are drawn area-uniformly on ``sample_faces`` (``sampling.sample_surface``) in rounds
+    Samples are drawn area-uniformly on ``sample_faces`` (``sampling.draw_samples``) in rounds
     and kept, in draw order, where :class:`OuterTest` of the whole mesh says outer: the first
     ``n`` kept are area-uniform on the outer part of ``sample_faces``. A round draws what is
     still missing divided by the fraction kept so far (0.9 before the first round, at least
@@ -168,7 +260,7 @@ def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random
     n : int >= 0; rng : np.random.Generator, the only randomness.
     sample_faces : (s, 3) int, the faces to draw on (default ``faces``), e.g. those not hidden
       at the bind pose.
-    eps, accuracy : see :class:`OuterTest`.
+    eps, accuracy, parts : see :class:`OuterTest`.
 
     Returns
     -------
@@ -179,10 +271,11 @@ def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random
     ValueError when ``SAMPLE_OUTER_MAX_ROUNDS`` rounds keep fewer than ``n`` samples (nothing of
     ``sample_faces`` is outer).
     """
-    from .sampling import sample_surface
+    from .sampling import area_cdf, draw_samples
 
     sample_faces = faces if sample_faces is None else sample_faces
-    test = OuterTest(vertices, faces, eps, accuracy)
+    test = OuterTest(vertices, faces, eps, accuracy, parts)
+    mesh = area_cdf(vertices, sample_faces)
     pts, nrm = [np.zeros((0, 3))], [np.zeros((0, 3))]
     drawn = kept = 0
     for _ in range(constants.SAMPLE_OUTER_MAX_ROUNDS):
@@ -190,7 +283,7 @@ def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random
             break
         frac = kept / drawn if drawn else 0.9
         m = int(np.ceil((n - kept) / max(frac, 1 / 16) * 1.05))
-        p, q, _, _ = sample_surface(vertices, sample_faces, m, rng)  # (m, 3) each
+        p, q, _, _ = draw_samples(mesh, m, rng)  # (m, 3) each
         ok = test(p, q)
         pts.append(p[ok])
         nrm.append(q[ok])

@@ -3,14 +3,19 @@
 The face is chosen by inverse-CDF lookup on the **float64** cumulative face areas: in float32
 the running sum of ~50k areas loses the small faces' share (their slots round to nothing), so
 small triangles are under-sampled. The point inside the face uses the folded unit square
-(``u + v > 1 -> 1 - u, 1 - v``), which is uniform on the triangle.
+(``u + v > 1 -> 1 - u, 1 - v``), which is uniform on the triangle. The uniforms come from the
+caller's generator (``rng.random(n)``, then ``rng.random((n, 2))``); the areas, the inverse-CDF
+lookup and the points run in the compiled kernels (``pair_kernels/sampling.cpp``), with the
+arithmetic of the numpy formulation (same bytes).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["face_areas_normals", "sample_surface"]
+from .. import _pair_kernels
+
+__all__ = ["face_areas_normals", "area_cdf", "draw_samples", "sample_surface"]
 
 
 def face_areas_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,6 +54,38 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out / np.where(norm > 0, norm, 1.0)
 
 
+def area_cdf(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`draw_samples` needs of a mesh, computed once for many draws.
+
+    vertices : (v, 3) float, faces : (f, 3) int. Returns vertices (v, 3) float64 and faces
+    (f, 3) int64 (contiguous) and cum (f,) float64, the running sum of the face areas.
+
+    Raises ValueError when the arrays have the wrong shape or a face index is out of range.
+    """
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"expected vertices (v, 3) and faces (f, 3), got {v.shape} and {f.shape}")
+    return v, f, np.asarray(_pair_kernels.cumulative_areas(v, f))
+
+
+def draw_samples(mesh: tuple[np.ndarray, np.ndarray, np.ndarray], n: int, rng: np.random.Generator
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` area-uniform samples of ``mesh = area_cdf(vertices, faces)``; see :func:`sample_surface`."""
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    v, f, cum = mesh
+    total = cum[-1] if len(cum) else 0.0
+    if not total > 0:
+        raise ValueError(f"mesh has no area to sample (total area {total}, {len(f)} faces)")
+    r = rng.random(n)  # (n,) in [0, 1): times the total area, the inverse-CDF lookup
+    uv = rng.random((n, 2))  # (n, 2)
+    points, normals, face_idx, bary = _pair_kernels.draw_samples(v, f, cum, r, uv)
+    return np.asarray(points), np.asarray(normals), np.asarray(face_idx), np.asarray(bary)
+
+
 def sample_surface(
     vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -73,28 +110,4 @@ def sample_surface(
     ValueError
       When ``n`` is negative, the arrays have the wrong shape, or the mesh has no area.
     """
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    if n < 0:
-        raise ValueError(f"n must be >= 0, got {n}")
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
-        raise ValueError(f"expected vertices (v, 3) and faces (f, 3), got {v.shape} and {f.shape}")
-    areas, face_normals = face_areas_normals(v, f)
-    cum = np.cumsum(areas)  # (f,) float64
-    total = cum[-1] if len(cum) else 0.0
-    if not total > 0:
-        raise ValueError(f"mesh has no area to sample (total area {total}, {len(f)} faces)")
-    r = rng.random(n) * total  # (n,) in [0, total)
-    face_idx = np.searchsorted(cum, r, side="right")  # first face whose cum > r: skips zero areas
-    np.minimum(face_idx, len(f) - 1, out=face_idx)  # r == total cannot happen; guard rounding
-    uv = rng.random((n, 2))  # (n, 2)
-    fold = uv.sum(axis=1) > 1.0
-    uv[fold] = 1.0 - uv[fold]
-    bary = np.empty((n, 3))
-    bary[:, 1:] = uv
-    bary[:, 0] = 1.0 - uv[:, 0] - uv[:, 1]
-    corners = v[f[face_idx]]  # (n, 3 corners, 3)
-    points = np.einsum("nc,ncd->nd", bary, corners)  # (n, 3)
-    return points, face_normals[face_idx], face_idx.astype(np.int64), bary
+    return draw_samples(area_cdf(vertices, faces), n, rng)

@@ -1,0 +1,45 @@
+// Winding numbers of closed, consistently oriented triangle surfaces by signed ray crossings.
+//
+// For a closed oriented surface the winding number at a point q off the surface is the signed
+// number of crossings of any ray from q (Jordan-Brouwer): +1 where the surface is left along its
+// outward normal, -1 where it is entered. The ray here runs along +axis, the axis chosen so that
+// the triangles' projections overlap least; the projections onto the other two axes are binned
+// into a uniform grid, so a query tests only the triangles over its cell.
+//
+// Robustness: a triangle counts when q's projection lies strictly on one side of all three of
+// its projected edges. The edge predicate is computed from the same two products for both
+// triangles that share an edge (so it has the opposite sign in each, exactly, in floating
+// point), and an exact zero is resolved by simulation of simplicity (q moved by (d, d^2),
+// d -> 0+). A ray through an edge or a vertex therefore counts exactly once; triangles parallel
+// to the ray never count. The result is the winding number of every query farther from the
+// surface than the rounding of the crossing's position along the ray.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+namespace pair_kernels {
+
+class CrossingGrid {
+ public:
+  // vertices: n_vertices*3; faces: f*3 indices (closed, consistently oriented surfaces: shared
+  // edges must use the same vertex indices so both triangles see the same coordinates)
+  CrossingGrid(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces);
+
+  // winding number at each query (q*3) -> out (q)
+  void winding(const double* queries, std::int64_t n, std::int32_t* out) const;
+
+  int axis() const { return axis_; }
+  std::int64_t cells() const { return static_cast<std::int64_t>(nu_) * nv_; }
+  std::int64_t entries() const { return static_cast<std::int64_t>(items_.size()); }
+
+ private:
+  int axis_, u_, v_;  // ray axis, the two projection axes
+  std::int32_t nu_ = 1, nv_ = 1;
+  double lo_u_ = 0, lo_v_ = 0, inv_u_ = 0, inv_v_ = 0;
+  std::vector<double> tri_;            // f*9: (u, v, w) of the three corners, w along the ray
+  std::vector<std::int32_t> start_;    // CSR over cells
+  std::vector<std::int32_t> items_;    // triangle ids
+};
+
+}  // namespace pair_kernels

@@ -1,0 +1,289 @@
+#include "mesh_query.hpp"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <limits>
+#include <numeric>
+#include <stdexcept>
+
+namespace pair_kernels {
+namespace {
+
+constexpr int kLeafSize = 4;
+constexpr int kBins = 16;
+constexpr int kMaxSahDepth = 48;  // below it, median halves: depth < 48 + 31 < the traversal stack
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+inline double dot(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
+inline double segment(const double* p, const double* a, const double* b, double* out) {
+  double ab[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
+  double ap[3] = {p[0] - a[0], p[1] - a[1], p[2] - a[2]};
+  double len2 = dot(ab, ab);
+  double t = len2 > 0.0 ? std::clamp(dot(ap, ab) / len2, 0.0, 1.0) : 0.0;
+  double s = 0.0;
+  for (int c = 0; c < 3; ++c) {
+    out[c] = a[c] + t * ab[c];
+    double e = p[c] - out[c];
+    s += e * e;
+  }
+  return s;
+}
+
+inline double finish(const double* p, const double* q, double* out) {
+  double s = 0.0;
+  for (int c = 0; c < 3; ++c) {
+    out[c] = q[c];
+    double e = p[c] - q[c];
+    s += e * e;
+  }
+  return s;
+}
+
+inline double box_sq(const double* q, const double* lo, const double* hi) {
+  double s = 0.0;
+  for (int c = 0; c < 3; ++c) {
+    double e = q[c] < lo[c] ? lo[c] - q[c] : (q[c] > hi[c] ? q[c] - hi[c] : 0.0);
+    s += e * e;
+  }
+  return s;
+}
+
+struct Box {
+  double lo[3] = {kInf, kInf, kInf}, hi[3] = {-kInf, -kInf, -kInf};
+  void add(const double* l, const double* h) {
+    for (int c = 0; c < 3; ++c) lo[c] = std::min(lo[c], l[c]), hi[c] = std::max(hi[c], h[c]);
+  }
+  double area() const {
+    double e[3];
+    for (int c = 0; c < 3; ++c) e[c] = std::max(hi[c] - lo[c], 0.0);
+    return e[0] * e[1] + e[1] * e[2] + e[2] * e[0];
+  }
+};
+
+}  // namespace
+
+double closest_on_triangle(const double* p, const double* a, const double* b, const double* c, double* out) {
+  double ab[3], ac[3], ap[3], bp[3], cp[3];
+  for (int k = 0; k < 3; ++k) {
+    ab[k] = b[k] - a[k], ac[k] = c[k] - a[k], ap[k] = p[k] - a[k];
+    bp[k] = p[k] - b[k], cp[k] = p[k] - c[k];
+  }
+  double d1 = dot(ab, ap), d2 = dot(ac, ap);
+  if (d1 <= 0.0 && d2 <= 0.0) return finish(p, a, out);
+  double d3 = dot(ab, bp), d4 = dot(ac, bp);
+  if (d3 >= 0.0 && d4 <= d3) return finish(p, b, out);
+  double d5 = dot(ab, cp), d6 = dot(ac, cp);
+  if (d6 >= 0.0 && d5 <= d6) return finish(p, c, out);
+  double vc = d1 * d4 - d3 * d2, vb = d5 * d2 - d1 * d6, va = d3 * d6 - d5 * d4;
+  if (!(va + vb + vc > 0.0)) {  // degenerate: no interior, the nearest of the three edges
+    double t[3], best = segment(p, a, b, out), s;
+    if ((s = segment(p, a, c, t)) < best) best = s, std::copy(t, t + 3, out);
+    if ((s = segment(p, b, c, t)) < best) best = s, std::copy(t, t + 3, out);
+    return best;
+  }
+  double q[3];
+  if (vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0) {
+    double v = d1 / (d1 - d3);
+    for (int k = 0; k < 3; ++k) q[k] = a[k] + v * ab[k];
+    return finish(p, q, out);
+  }
+  if (vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0) {
+    double w = d2 / (d2 - d6);
+    for (int k = 0; k < 3; ++k) q[k] = a[k] + w * ac[k];
+    return finish(p, q, out);
+  }
+  if (va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0) {
+    double w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+    for (int k = 0; k < 3; ++k) q[k] = b[k] + w * (c[k] - b[k]);
+    return finish(p, q, out);
+  }
+  double denom = 1.0 / (va + vb + vc);
+  double v = vb * denom, w = vc * denom;
+  for (int k = 0; k < 3; ++k) q[k] = a[k] + ab[k] * v + ac[k] * w;
+  return finish(p, q, out);
+}
+
+TriangleBVH::TriangleBVH(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces,
+                         std::int64_t n_faces)
+    : n_vertices_(n_vertices), n_faces_(n_faces), faces_(faces, faces + 3 * n_faces) {
+  if (n_faces < 1) throw std::invalid_argument("mesh has no faces");
+  if (n_faces > std::numeric_limits<std::int32_t>::max() / 2) throw std::invalid_argument("too many faces");
+  std::vector<double> centroid(3 * n_faces), lo(3 * n_faces), hi(3 * n_faces);
+  for (std::int64_t f = 0; f < n_faces; ++f)
+    for (int c = 0; c < 3; ++c) {
+      double x = vertices[3 * faces[3 * f] + c], y = vertices[3 * faces[3 * f + 1] + c],
+             z = vertices[3 * faces[3 * f + 2] + c];
+      lo[3 * f + c] = std::min({x, y, z});
+      hi[3 * f + c] = std::max({x, y, z});
+      centroid[3 * f + c] = 0.5 * (lo[3 * f + c] + hi[3 * f + c]);
+    }
+  std::vector<std::int32_t> slots(n_faces);
+  std::iota(slots.begin(), slots.end(), 0);
+  nodes_.reserve(2 * n_faces / kLeafSize + 2);
+  build(slots, centroid, lo, hi, 0, static_cast<std::int32_t>(n_faces), 0);
+  order_ = std::move(slots);
+  tri_.resize(9 * n_faces);
+  refit(vertices);
+}
+
+std::int32_t TriangleBVH::build(std::vector<std::int32_t>& slots, const std::vector<double>& centroid,
+                                const std::vector<double>& lo, const std::vector<double>& hi, std::int32_t begin,
+                                std::int32_t end, int depth) {
+  std::int32_t id = static_cast<std::int32_t>(nodes_.size());
+  nodes_.push_back(Node{});
+  std::int32_t count = end - begin;
+  if (count <= kLeafSize) {
+    nodes_[id].first = begin;
+    nodes_[id].count = count;
+    return id;
+  }
+  double clo[3] = {kInf, kInf, kInf}, chi[3] = {-kInf, -kInf, -kInf};
+  for (std::int32_t i = begin; i < end; ++i)
+    for (int c = 0; c < 3; ++c) {
+      double v = centroid[3 * slots[i] + c];
+      clo[c] = std::min(clo[c], v), chi[c] = std::max(chi[c], v);
+    }
+  // binned SAH over the three axes; ties -> the first axis / lowest bin (deterministic)
+  double best_cost = kInf;
+  int best_axis = -1, best_bin = -1;
+  for (int axis = 0; axis < 3; ++axis) {
+    double extent = chi[axis] - clo[axis];
+    if (!(extent > 0.0)) continue;
+    std::array<Box, kBins> bins;
+    std::array<std::int32_t, kBins> n{};
+    double scale = kBins / extent;
+    for (std::int32_t i = begin; i < end; ++i) {
+      std::int32_t f = slots[i];
+      int b = std::min(kBins - 1, static_cast<int>((centroid[3 * f + axis] - clo[axis]) * scale));
+      bins[b].add(&lo[3 * f], &hi[3 * f]);
+      ++n[b];
+    }
+    std::array<double, kBins> left_cost{};
+    Box acc;
+    std::int32_t acc_n = 0;
+    for (int b = 0; b < kBins - 1; ++b) {
+      acc.add(bins[b].lo, bins[b].hi);
+      acc_n += n[b];
+      left_cost[b] = acc_n ? acc.area() * acc_n : 0.0;
+    }
+    acc = Box{};
+    acc_n = 0;
+    for (int b = kBins - 1; b > 0; --b) {
+      acc.add(bins[b].lo, bins[b].hi);
+      acc_n += n[b];
+      double cost = left_cost[b - 1] + acc.area() * acc_n;
+      std::int32_t left_n = count - acc_n;
+      if (left_n > 0 && acc_n > 0 && cost < best_cost) best_cost = cost, best_axis = axis, best_bin = b;
+    }
+  }
+  std::int32_t mid;
+  if (best_axis < 0 || depth >= kMaxSahDepth) {  // centroids at one point, or deep: halves
+    mid = begin + count / 2;
+  } else {
+    double scale = kBins / (chi[best_axis] - clo[best_axis]);
+    auto it = std::stable_partition(slots.begin() + begin, slots.begin() + end, [&](std::int32_t f) {
+      return std::min(kBins - 1, static_cast<int>((centroid[3 * f + best_axis] - clo[best_axis]) * scale)) < best_bin;
+    });
+    mid = static_cast<std::int32_t>(it - slots.begin());
+  }
+  build(slots, centroid, lo, hi, begin, mid, depth + 1);
+  std::int32_t right = build(slots, centroid, lo, hi, mid, end, depth + 1);
+  nodes_[id].first = right;
+  nodes_[id].count = 0;
+  return id;
+}
+
+void TriangleBVH::load_triangles(const double* vertices) {
+  for (std::int64_t s = 0; s < n_faces_; ++s) {
+    const std::int64_t* f = &faces_[3 * order_[s]];
+    for (int k = 0; k < 3; ++k)
+      for (int c = 0; c < 3; ++c) tri_[9 * s + 3 * k + c] = vertices[3 * f[k] + c];
+  }
+}
+
+void TriangleBVH::refit(const double* vertices) {
+  load_triangles(vertices);
+  for (std::int64_t i = static_cast<std::int64_t>(nodes_.size()) - 1; i >= 0; --i) {
+    Node& nd = nodes_[i];
+    for (int c = 0; c < 3; ++c) nd.lo[c] = kInf, nd.hi[c] = -kInf;
+    if (nd.count > 0) {
+      for (std::int32_t s = nd.first; s < nd.first + nd.count; ++s)
+        for (int k = 0; k < 3; ++k)
+          for (int c = 0; c < 3; ++c) {
+            double v = tri_[9 * s + 3 * k + c];
+            nd.lo[c] = std::min(nd.lo[c], v), nd.hi[c] = std::max(nd.hi[c], v);
+          }
+    } else {
+      const Node& a = nodes_[i + 1];
+      const Node& b = nodes_[nd.first];
+      for (int c = 0; c < 3; ++c) nd.lo[c] = std::min(a.lo[c], b.lo[c]), nd.hi[c] = std::max(a.hi[c], b.hi[c]);
+    }
+  }
+}
+
+void TriangleBVH::closest(const double* queries, std::int64_t n, std::int64_t* face, double* point,
+                          double* sq) const {
+  if (n == 0) return;
+  // Morton order of the queries' bounding box, 10 bits per axis
+  double qlo[3] = {kInf, kInf, kInf}, qhi[3] = {-kInf, -kInf, -kInf};
+  for (std::int64_t i = 0; i < n; ++i)
+    for (int c = 0; c < 3; ++c) qlo[c] = std::min(qlo[c], queries[3 * i + c]), qhi[c] = std::max(qhi[c], queries[3 * i + c]);
+  std::vector<std::pair<std::uint32_t, std::int64_t>> keys(n);
+  for (std::int64_t i = 0; i < n; ++i) {
+    std::uint32_t code = 0;
+    std::uint32_t cell[3];
+    for (int c = 0; c < 3; ++c) {
+      double span = std::max(qhi[c] - qlo[c], 1e-300);
+      cell[c] = static_cast<std::uint32_t>(std::clamp((queries[3 * i + c] - qlo[c]) / span, 0.0, 1.0) * 1023.0);
+    }
+    for (int b = 0; b < 10; ++b)
+      for (int c = 0; c < 3; ++c) code |= ((cell[c] >> b) & 1u) << (3 * b + c);
+    keys[i] = {code, i};
+  }
+  std::sort(keys.begin(), keys.end());
+
+  std::int32_t stack[128];
+  std::int64_t prev = -1;
+  for (const auto& key : keys) {
+    std::int64_t i = key.second;
+    const double* q = queries + 3 * i;
+    double best = kInf, tmp[3], bp[3] = {0, 0, 0};
+    std::int64_t best_face = std::numeric_limits<std::int64_t>::max();
+    if (prev >= 0) {  // the previous query's face: an upper bound that prunes most of the tree
+      std::int32_t s = static_cast<std::int32_t>(prev);
+      best = closest_on_triangle(q, &tri_[9 * s], &tri_[9 * s + 3], &tri_[9 * s + 6], bp);
+      best_face = order_[s];
+    }
+    std::int64_t best_slot = prev;
+    int top = 0;
+    stack[top++] = 0;
+    while (top) {
+      const Node& nd = nodes_[stack[--top]];
+      if (box_sq(q, nd.lo, nd.hi) > best) continue;
+      if (nd.count > 0) {
+        for (std::int32_t s = nd.first; s < nd.first + nd.count; ++s) {
+          double d = closest_on_triangle(q, &tri_[9 * s], &tri_[9 * s + 3], &tri_[9 * s + 6], tmp);
+          std::int64_t f = order_[s];
+          if (d < best || (d == best && f < best_face)) {
+            best = d, best_face = f, best_slot = s;
+            std::copy(tmp, tmp + 3, bp);
+          }
+        }
+        continue;
+      }
+      std::int32_t a = static_cast<std::int32_t>(&nd - nodes_.data()) + 1, b = nd.first;
+      double da = box_sq(q, nodes_[a].lo, nodes_[a].hi), db = box_sq(q, nodes_[b].lo, nodes_[b].hi);
+      if (da > db) std::swap(a, b), std::swap(da, db);
+      if (db <= best) stack[top++] = b;  // farther child last out
+      if (da <= best) stack[top++] = a;
+    }
+    prev = best_slot;
+    face[i] = best_face;
+    std::copy(bp, bp + 3, point + 3 * i);
+    sq[i] = best;
+  }
+}
+
+}  // namespace pair_kernels

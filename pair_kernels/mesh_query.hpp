@@ -1,0 +1,50 @@
+// Exact closest points on a triangle mesh: a bounding-volume hierarchy over the triangles, built
+// once for a mesh's connectivity (binned surface-area heuristic on the first vertex positions)
+// and refitted to each new set of vertex positions (a posed character) in linear time.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+namespace pair_kernels {
+
+class TriangleBVH {
+ public:
+  // faces: f*3 vertex indices into a vertex array of n_vertices rows; vertices: n_vertices*3.
+  TriangleBVH(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces);
+
+  // new vertex positions (same count), bounds recomputed bottom-up; the hierarchy is kept
+  void refit(const double* vertices);
+
+  // For each query q: the face f minimising (squared distance to f, f) (so the lowest face
+  // index among exact ties), its closest point and squared distance. Queries are processed in
+  // Morton order of their bounding box (coherent traversals); results do not depend on it.
+  void closest(const double* queries, std::int64_t n, std::int64_t* face, double* point, double* sq) const;
+
+  std::int64_t n_vertices() const { return n_vertices_; }
+  std::int64_t n_faces() const { return n_faces_; }
+
+ private:
+  struct Node {
+    double lo[3], hi[3];
+    std::int32_t first;  // leaf: first slot; inner: right child (left is this + 1)
+    std::int32_t count;  // leaf: triangle count; inner: 0
+  };
+  std::int32_t build(std::vector<std::int32_t>& slots, const std::vector<double>& centroid,
+                     const std::vector<double>& lo, const std::vector<double>& hi, std::int32_t begin,
+                     std::int32_t end, int depth);
+  void load_triangles(const double* vertices);
+
+  std::int64_t n_vertices_, n_faces_;
+  std::vector<std::int64_t> faces_;   // f*3
+  std::vector<std::int32_t> order_;   // slot -> face
+  std::vector<double> tri_;           // slot*9: corners in slot order
+  std::vector<Node> nodes_;           // depth-first: parents before children
+};
+
+// Closest point of p on triangle (a, b, c), Ericson's Voronoi-region walk; a degenerate triangle
+// (no interior region) gives the closest point on its three edges. Writes the point, returns the
+// squared distance.
+double closest_on_triangle(const double* p, const double* a, const double* b, const double* c, double* out);
+
+}  // namespace pair_kernels

@@ -1,0 +1,124 @@
+#include "transfer.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+
+namespace pair_kernels {
+namespace {
+
+// frame points of a triangle (rows: corners minus their mean, then the scaled normal)
+void frame(const double* t, double f[4][3]) {
+  for (int c = 0; c < 3; ++c) {
+    double mean = (t[c] + t[3 + c] + t[6 + c]) / 3.0;
+    for (int k = 0; k < 3; ++k) f[k][c] = t[3 * k + c] - mean;
+  }
+  double e0[3] = {t[3] - t[0], t[4] - t[1], t[5] - t[2]};
+  double e1[3] = {t[6] - t[0], t[7] - t[1], t[8] - t[2]};
+  double n[3] = {e0[1] * e1[2] - e0[2] * e1[1], e0[2] * e1[0] - e0[0] * e1[2], e0[0] * e1[1] - e0[1] * e1[0]};
+  double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+  double s = len > 0 ? std::sqrt(len) / len : 0.0;
+  for (int c = 0; c < 3; ++c) f[3][c] = n[c] * s;
+}
+
+// eigenvector of the largest eigenvalue of a symmetric 4x4 matrix (cyclic Jacobi)
+void top_eigenvector(double a[4][4], double out[4]) {
+  double v[4][4] = {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}, {0, 0, 0, 1}};
+  for (int sweep = 0; sweep < 32; ++sweep) {
+    double off = 0.0, diag = 0.0;
+    for (int p = 0; p < 4; ++p) {
+      diag += a[p][p] * a[p][p];
+      for (int q = p + 1; q < 4; ++q) off += a[p][q] * a[p][q];
+    }
+    if (off <= 1e-36 * diag || off == 0.0) break;
+    for (int p = 0; p < 3; ++p)
+      for (int q = p + 1; q < 4; ++q) {
+        if (a[p][q] == 0.0) continue;
+        double theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+        double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
+        double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
+        for (int k = 0; k < 4; ++k) {  // A <- A J (columns p, q)
+          double akp = a[k][p], akq = a[k][q];
+          a[k][p] = c * akp - s * akq, a[k][q] = s * akp + c * akq;
+        }
+        for (int k = 0; k < 4; ++k) {  // A <- J^T A (rows p, q)
+          double apk = a[p][k], aqk = a[q][k];
+          a[p][k] = c * apk - s * aqk, a[q][k] = s * apk + c * aqk;
+        }
+        for (int k = 0; k < 4; ++k) {
+          double vkp = v[k][p], vkq = v[k][q];
+          v[k][p] = c * vkp - s * vkq, v[k][q] = s * vkp + c * vkq;
+        }
+      }
+  }
+  int best = 0;
+  for (int p = 1; p < 4; ++p)
+    if (a[p][p] > a[best][best]) best = p;
+  for (int k = 0; k < 4; ++k) out[k] = v[k][best];
+}
+
+}  // namespace
+
+void triangle_rotations(const double* src, const double* tgt, std::int64_t m, double* out) {
+  for (std::int64_t i = 0; i < m; ++i) {
+    double a[4][3], b[4][3];
+    frame(src + 9 * i, a);
+    frame(tgt + 9 * i, b);
+    double s[3][3] = {};  // s[i][j] = sum_k a_k[i] b_k[j]
+    for (int k = 0; k < 4; ++k)
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) s[r][c] += a[k][r] * b[k][c];
+    double n[4][4] = {
+        {s[0][0] + s[1][1] + s[2][2], s[1][2] - s[2][1], s[2][0] - s[0][2], s[0][1] - s[1][0]},
+        {s[1][2] - s[2][1], s[0][0] - s[1][1] - s[2][2], s[0][1] + s[1][0], s[2][0] + s[0][2]},
+        {s[2][0] - s[0][2], s[0][1] + s[1][0], -s[0][0] + s[1][1] - s[2][2], s[1][2] + s[2][1]},
+        {s[0][1] - s[1][0], s[2][0] + s[0][2], s[1][2] + s[2][1], -s[0][0] - s[1][1] + s[2][2]}};
+    double q[4];
+    top_eigenvector(n, q);
+    double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    double w = q[0] / norm, x = q[1] / norm, y = q[2] / norm, z = q[3] / norm;
+    double* r = out + 9 * i;
+    r[0] = 1 - 2 * (y * y + z * z), r[1] = 2 * (x * y - w * z), r[2] = 2 * (x * z + w * y);
+    r[3] = 2 * (x * y + w * z), r[4] = 1 - 2 * (x * x + z * z), r[5] = 2 * (y * z - w * x);
+    r[6] = 2 * (x * z - w * y), r[7] = 2 * (y * z + w * x), r[8] = 1 - 2 * (x * x + y * y);
+  }
+}
+
+void dominant_joint(const std::int64_t* joints, const double* weights, std::int64_t k, const std::int64_t* faces,
+                    const std::int64_t* face_idx, const double* bary, std::int64_t n, double tol, std::int32_t* out) {
+  constexpr int kMax = 3 * 64;
+  std::int64_t js[kMax];
+  double sums[kMax];
+  for (std::int64_t i = 0; i < n; ++i) {
+    int used = 0;
+    const std::int64_t* f = faces + 3 * face_idx[i];
+    for (int c = 0; c < 3; ++c) {
+      double b = bary[3 * i + c];
+      for (std::int64_t slot = 0; slot < k; ++slot) {
+        std::int64_t j = joints[f[c] * k + slot];
+        double w = weights[f[c] * k + slot] * b;
+        int at = 0;
+        while (at < used && js[at] != j) ++at;
+        if (at == used) js[used] = j, sums[used++] = w;
+        else sums[at] += w;
+      }
+    }
+    double top = sums[0];
+    for (int a = 1; a < used; ++a) top = std::max(top, sums[a]);
+    std::int64_t pick = -1;
+    for (int a = 0; a < used; ++a)
+      if (sums[a] >= top - tol && (pick < 0 || js[a] < pick)) pick = js[a];
+    out[i] = static_cast<std::int32_t>(pick);
+  }
+}
+
+void transform_indexed(const double* mats, const std::int64_t* idx, const double* points, std::int64_t n,
+                       double* out) {
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double* m = mats + 16 * idx[i];
+    const double* p = points + 3 * i;
+    for (int r = 0; r < 3; ++r) out[3 * i + r] = m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3];
+  }
+}
+
+}  // namespace pair_kernels

@@ -1,0 +1,24 @@
+// Small batched kernels of the anchor transfer and the skin correspondence.
+#pragma once
+
+#include <cstdint>
+
+namespace pair_kernels {
+
+// Rotation taking each source triangle to its target triangle: the least-squares rotation
+// (Horn's unit quaternion, the Kabsch rotation without reflection) between the frames (three
+// centred corners, unit normal times the square root of twice the area). src, tgt: m*9 (corner
+// rows); out: m*9 row-major rotations.
+void triangle_rotations(const double* src, const double* tgt, std::int64_t m, double* out);
+
+// Joint of largest blended skin weight at each query (weights of the face's corners times the
+// barycentric coordinates, summed per joint in corner-then-influence order); weights within tol
+// of the row's maximum tie and the lowest joint wins. joints, weights: v*k; faces: f*3.
+void dominant_joint(const std::int64_t* joints, const double* weights, std::int64_t k, const std::int64_t* faces,
+                    const std::int64_t* face_idx, const double* bary, std::int64_t n, double tol, std::int32_t* out);
+
+// out[i] = mats[idx[i]] (4x4 affine, row-major) applied to points[i]
+void transform_indexed(const double* mats, const std::int64_t* idx, const double* points, std::int64_t n,
+                       double* out);
+
+}  // namespace pair_kernels
