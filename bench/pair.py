@@ -61,7 +61,7 @@ import fpsample  # noqa: E402
 import trimesh  # noqa: E402
 
 from bench._results import best_of, write_section  # noqa: E402
-from bench.pair_stages import greedy_ok  # noqa: E402
+from bench.pair_stages import KDLINE_HEIGHT, greedy_ok  # noqa: E402
 from datagen.assets.bvh import read_bvh  # noqa: E402
 from datagen.assets.loader import load_character  # noqa: E402
 from datagen.assets.motion import Pose  # noqa: E402
@@ -69,7 +69,7 @@ from datagen.assets.procedural import generate_character  # noqa: E402
 from datagen.assets.retarget import retarget  # noqa: E402
 from datagen.geometry import outer  # noqa: E402
 from datagen.geometry.correspond import MeshQuery  # noqa: E402
-from datagen.geometry.fps import KDLINE_HEIGHT, farthest_point_sampling  # noqa: E402
+from datagen.geometry.fps import farthest_point_sampling  # noqa: E402
 from datagen.geometry.sampling import face_areas_normals, sample_surface  # noqa: E402
 from datagen.geometry.transforms import axis_angle_to_quat, quat_mul  # noqa: E402
 from datagen.geometry.transforms import apply  # noqa: E402

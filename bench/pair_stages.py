@@ -32,11 +32,12 @@ import trimesh  # noqa: E402
 
 from bench._results import best_of, write_section  # noqa: E402
 from datagen.geometry.correspond import MeshQuery, dominant_joint  # noqa: E402
-from datagen.geometry.fps import KDLINE_HEIGHT, farthest_point_sampling, fps_continue, fps_reference  # noqa: E402
+from datagen.geometry.fps import farthest_point_sampling, fps_continue, fps_reference  # noqa: E402
 from datagen.geometry.sampling import sample_surface  # noqa: E402
 
 XBOT = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "characters" / "Xbot.glb"
 N_POINTS, N_ANCHORS, N_COMPLETION = 32768, 4096, 512
+KDLINE_HEIGHT = 7  # fpsample bucket tree height (2**7 leaves), as QuickFPS suggests for ~32k points
 
 
 def _capsule(a, b, r, segments=48):

@@ -132,7 +132,9 @@ class Source:
     globals (k, 4, 4); vertices (v, 3) posed clean source; wrap_vertices/wrap_faces the wrap
     (the clean mesh itself when wrap is off); points, normals (n, 3) samples on the wrap;
     face_idx (n,), bary (n, 3) their closest points on the clean source; bone (n,) int32;
-    anchor_idx (a,) int32; bones (k, 6); radius (k,); proj (n, 3).
+    anchor_idx (a,) int32; bones (k, 6); radius (k,); proj (n, 3); frame (4, 4) the canonical
+    frame of the source pose and frame_box (2, 3) the bounds in it of the source's own point
+    sets (what every pair's normalization shares).
     """
 
     globals: np.ndarray
@@ -149,6 +151,8 @@ class Source:
     bones: np.ndarray
     radius: np.ndarray
     proj: np.ndarray
+    frame: np.ndarray
+    frame_box: np.ndarray
 
 
 def source_mesh(skinner: Skinner, pose: Pose, params: PairParams, timer: StageTimer | None = None):
@@ -185,8 +189,10 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
         bones = cylinders.bones(g, c.parents, c.bind_global)
         radius = cylinders.bone_radius(bones, params.radius_ratio)
         proj = cylinders.project_to_cylinders(pts, bones, radius, bone, g[:, :3, :3])
+        frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names)
+        box = normalize.frame_bounds(frame, [wv, verts, proj, bones.reshape(-1, 3)])
     return Source(g, verts, wv, np.asarray(wf), secs, pts, nrm, face_idx, bary, bone, anchor_idx,
-                  bones, radius, proj)
+                  bones, radius, proj, frame, box)
 
 
 def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
@@ -244,7 +250,7 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
     c = skinner.character
 
     rigid = cylinders.bone_rigid(src.globals, g_t)  # (k, 4, 4) asset frame
-    proj_t = apply(rigid[src.bone], src.proj)  # (n, 3)
+    proj_t = _pair_kernels.transform(rigid, src.proj, src.bone.astype(np.int64))  # (n, 3)
     bones_t = cylinders.transform_bones(rigid, src.bones)  # (k, 6)
 
     # stage 9: anchors carried by the skinning through their closest source triangle
@@ -257,16 +263,19 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
     rot = _triangle_rotations(tri_s, tri_t)
     anchors_t = on_t + np.einsum("aij,aj->ai", rot, src.points[a_idx] - on_s)
 
-    # stage 2: one similarity for the pair; everything stored is in its frame
-    frame = normalize.canonical_frame(src.globals[:, :3, 3], c.joint_names)
-    n_mat = normalize.normalization(frame, [src.wrap_vertices, src.vertices, verts_t, src.proj, proj_t, anchors_t,
-                                            src.bones.reshape(-1, 3), bones_t.reshape(-1, 3)],
-                                    params.extent)
+    # stage 2: one similarity for the pair; everything stored is in its frame (the source's own
+    # point sets were bounded once, in make_source)
+    n_mat = normalize.normalization(src.frame, [verts_t, proj_t, anchors_t, bones_t.reshape(-1, 3)], params.extent,
+                                    bounds=src.frame_box)
     scale = float(np.cbrt(np.linalg.det(n_mat[:3, :3])))
-    rot_n = n_mat[:3, :3] / scale
+    rot_n = np.eye(4)
+    rot_n[:3, :3] = n_mat[:3, :3] / scale
+
+    def stored(mat, p):  # (n, 3) float32 of mat applied to p
+        return _pair_kernels.transform(mat[None], p, float32=True)
 
     def pts6(p, nrm):
-        return np.concatenate([apply(n_mat, p), nrm @ rot_n.T], axis=1).astype(np.float32)
+        return np.concatenate([stored(n_mat, p), stored(rot_n, nrm)], axis=1)
 
     source_points = pts6(src.points, src.normals)
     target_points = pts6(tpts, tnrm)
@@ -285,8 +294,8 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
         source_points=source_points,
         source_bone=src.bone.astype(np.int32),
         anchor_idx=a_idx,
-        source_proj=apply(n_mat, src.proj).astype(np.float32),
-        target_proj=apply(n_mat, proj_t).astype(np.float32),
+        source_proj=stored(n_mat, src.proj),
+        target_proj=stored(n_mat, proj_t),
         target_anchors=anchors_n.astype(np.float32),
         target_points=target_points,
         completion_anchors=target_points[comp_idx, :3].copy(),

@@ -8,17 +8,19 @@
 namespace pair_kernels {
 namespace {
 
-// sign of the 2-D edge function of (a, b) at q, ties by simulation of simplicity; returns 0 only
-// for a = b (a degenerate edge)
-inline int edge_sign(double au, double av, double bu, double bv, double qu, double qv) {
-  double e = (au - qu) * (bv - qv) - (av - qv) * (bu - qu);
-  if (e > 0) return 1;
-  if (e < 0) return -1;
-  double d1 = av - bv;  // d e / d qu
-  if (d1 != 0) return d1 > 0 ? 1 : -1;
-  double d2 = bu - au;  // d e / d qv
-  return d2 > 0 ? 1 : (d2 < 0 ? -1 : 0);
+// sign of the 2-D edge function E = A qu + B qv + C of an edge (A = av - bv, B = bu - au,
+// C = au bv - av bu: exactly negated for the edge reversed), ties by simulation of simplicity
+// (q moved by (d, d^2): the sign of A, else of B); 0 only for a degenerate edge
+inline int edge_sign(const double* e, double qu, double qv, double* value) {
+  double v = e[0] * qu + e[1] * qv + e[2];
+  *value = v;
+  if (v > 0) return 1;
+  if (v < 0) return -1;
+  if (e[0] != 0) return e[0] > 0 ? 1 : -1;
+  return e[1] > 0 ? 1 : (e[1] < 0 ? -1 : 0);
 }
+
+constexpr int kStride = 16;  // per triangle: projected box, three edge functions, corner depths
 
 constexpr std::int64_t kMaxCellsPerAxis = 4096;
 
@@ -54,12 +56,6 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
     }
   }
   u_ = (axis_ + 1) % 3, v_ = (axis_ + 2) % 3;
-  tri_.resize(9 * n_faces);
-  for (std::int64_t f = 0; f < n_faces; ++f)
-    for (int k = 0; k < 3; ++k) {
-      const double* p = vertices + 3 * faces[3 * f + k];
-      tri_[9 * f + 3 * k] = p[u_], tri_[9 * f + 3 * k + 1] = p[v_], tri_[9 * f + 3 * k + 2] = p[axis_];
-    }
   if (n_faces == 0) {
     start_.assign(2, 0);
     return;
@@ -73,28 +69,62 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
   inv_u_ = nu_ / su, inv_v_ = nv_ / sv;
   auto cu = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_u_) * inv_u_), 0, nu_ - 1); };
   auto cv = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_v_) * inv_v_), 0, nv_ - 1); };
+  const std::size_t n_cells = static_cast<std::size_t>(nu_) * nv_;
+  // cell range of each triangle's projected box; triangles stored in the order of their first
+  // cell, so that a cell's triangles lie close together in memory
   std::vector<std::int32_t> range(4 * n_faces);
-  std::vector<std::int32_t> count(static_cast<std::size_t>(nu_) * nv_ + 1, 0);
+  std::vector<std::int32_t> count(n_cells + 1, 0), first(n_cells + 1, 0);
   for (std::int64_t f = 0; f < n_faces; ++f) {
-    const double* t = &tri_[9 * f];
-    std::int32_t u0 = cu(std::min({t[0], t[3], t[6]})), u1 = cu(std::max({t[0], t[3], t[6]}));
-    std::int32_t v0 = cv(std::min({t[1], t[4], t[7]})), v1 = cv(std::max({t[1], t[4], t[7]}));
-    range[4 * f] = u0, range[4 * f + 1] = u1, range[4 * f + 2] = v0, range[4 * f + 3] = v1;
-    for (std::int32_t i = u0; i <= u1; ++i)
-      for (std::int32_t j = v0; j <= v1; ++j) ++count[static_cast<std::size_t>(i) * nv_ + j + 1];
+    double pu[3], pv[3];
+    for (int k = 0; k < 3; ++k) {
+      const double* p = vertices + 3 * faces[3 * f + k];
+      pu[k] = p[u_], pv[k] = p[v_];
+    }
+    std::int32_t* r = &range[4 * f];
+    r[0] = cu(std::min({pu[0], pu[1], pu[2]})), r[1] = cu(std::max({pu[0], pu[1], pu[2]}));
+    r[2] = cv(std::min({pv[0], pv[1], pv[2]})), r[3] = cv(std::max({pv[0], pv[1], pv[2]}));
+    ++first[static_cast<std::size_t>(r[0]) * nv_ + r[2] + 1];
+    for (std::int32_t i = r[0]; i <= r[1]; ++i)
+      for (std::int32_t j = r[2]; j <= r[3]; ++j) ++count[static_cast<std::size_t>(i) * nv_ + j + 1];
   }
-  for (std::size_t c = 1; c < count.size(); ++c) count[c] += count[c - 1];
+  for (std::size_t c = 1; c <= n_cells; ++c) count[c] += count[c - 1], first[c] += first[c - 1];
+  std::vector<std::int32_t> slot(n_faces);
+  for (std::int64_t f = 0; f < n_faces; ++f)
+    slot[f] = first[static_cast<std::size_t>(range[4 * f]) * nv_ + range[4 * f + 2]]++;
+  tri_.resize(kStride * n_faces);
+  for (std::int64_t f = 0; f < n_faces; ++f) {
+    double pu[3], pv[3], pw[3];
+    for (int k = 0; k < 3; ++k) {
+      const double* p = vertices + 3 * faces[3 * f + k];
+      pu[k] = p[u_], pv[k] = p[v_], pw[k] = p[axis_];
+    }
+    double* t = &tri_[kStride * static_cast<std::size_t>(slot[f])];
+    t[0] = std::min({pu[0], pu[1], pu[2]}), t[1] = std::max({pu[0], pu[1], pu[2]});
+    t[2] = std::min({pv[0], pv[1], pv[2]}), t[3] = std::max({pv[0], pv[1], pv[2]});
+    for (int e = 0; e < 3; ++e) {  // edge (k, k+1): E(q) = A qu + B qv + C
+      int a = e, b = (e + 1) % 3;
+      t[4 + 3 * e] = pv[a] - pv[b];
+      t[5 + 3 * e] = pu[b] - pu[a];
+      t[6 + 3 * e] = pu[a] * pv[b] - pv[a] * pu[b];
+    }
+    t[13] = pw[0], t[14] = pw[1], t[15] = pw[2];
+  }
   start_ = count;
   items_.resize(count.back());
   for (std::int64_t f = 0; f < n_faces; ++f)
     for (std::int32_t i = range[4 * f]; i <= range[4 * f + 1]; ++i)
       for (std::int32_t j = range[4 * f + 2]; j <= range[4 * f + 3]; ++j)
-        items_[count[static_cast<std::size_t>(i) * nv_ + j]++] = static_cast<std::int32_t>(f);
+        items_[count[static_cast<std::size_t>(i) * nv_ + j]++] = slot[f];
 }
 
 void CrossingGrid::winding(const double* queries, std::int64_t n, std::int32_t* out) const {
-  // queries grouped by cell (counting sort), so that a cell's triangles are read once per group
+  // queries grouped by cell (counting sort, coordinates copied in that order), so that the cells
+  // and their triangles are read in memory order
   const std::size_t n_cells = static_cast<std::size_t>(nu_) * nv_;
+  struct Query {
+    double u, v, w;
+    std::int64_t cell, index;
+  };
   std::vector<std::int64_t> cell_of(n);
   std::vector<std::int32_t> first(n_cells + 2, 0);
   for (std::int64_t i = 0; i < n; ++i) {
@@ -107,27 +137,25 @@ void CrossingGrid::winding(const double* queries, std::int64_t n, std::int32_t* 
     ++first[cell + 1];
   }
   for (std::size_t c = 1; c < first.size(); ++c) first[c] += first[c - 1];
-  std::vector<std::int64_t> order(n);
-  for (std::int64_t i = 0; i < n; ++i) order[first[cell_of[i]]++] = i;
-  for (std::int64_t i : order) {
-    std::int64_t cell = cell_of[i];
-    double qu = queries[3 * i + u_], qv = queries[3 * i + v_], qw = queries[3 * i + axis_];
+  std::vector<Query> sorted(n);
+  for (std::int64_t i = 0; i < n; ++i)
+    sorted[first[cell_of[i]]++] = Query{queries[3 * i + u_], queries[3 * i + v_], queries[3 * i + axis_], cell_of[i], i};
+  for (const Query& q : sorted) {
     std::int32_t w = 0;
-    if (cell < static_cast<std::int64_t>(n_cells)) {
-      for (std::int32_t k = start_[cell]; k < start_[cell + 1]; ++k) {
-        const double* t = &tri_[9 * items_[k]];
-        int s = edge_sign(t[0], t[1], t[3], t[4], qu, qv);
-        if (s == 0 || edge_sign(t[3], t[4], t[6], t[7], qu, qv) != s || edge_sign(t[6], t[7], t[0], t[1], qu, qv) != s)
-          continue;
+    if (q.cell < static_cast<std::int64_t>(n_cells)) {
+      const double qu = q.u, qv = q.v, qw = q.w;
+      for (std::int32_t k = start_[q.cell]; k < start_[q.cell + 1]; ++k) {
+        const double* t = &tri_[kStride * static_cast<std::size_t>(items_[k])];
+        if (qu < t[0] || qu > t[1] || qv < t[2] || qv > t[3]) continue;  // outside the projected box
+        double ec, ea, eb;  // edges (a, b), (b, c), (c, a): weights of c, a, b
+        int s = edge_sign(t + 4, qu, qv, &ec);
+        if (s == 0 || edge_sign(t + 7, qu, qv, &ea) != s || edge_sign(t + 10, qu, qv, &eb) != s) continue;
         // crossing beyond q along +axis: the barycentric mean of the corners' depths vs qw
-        double ea = (t[3] - qu) * (t[7] - qv) - (t[4] - qv) * (t[6] - qu);  // (b, c)
-        double eb = (t[6] - qu) * (t[1] - qv) - (t[7] - qv) * (t[0] - qu);  // (c, a)
-        double ec = (t[0] - qu) * (t[4] - qv) - (t[1] - qv) * (t[3] - qu);  // (a, b)
-        double depth = ea * (t[2] - qw) + eb * (t[5] - qw) + ec * (t[8] - qw);
+        double depth = ea * (t[13] - qw) + eb * (t[14] - qw) + ec * (t[15] - qw);
         if (depth * s > 0) w += s;
       }
     }
-    out[i] = w;
+    out[q.index] = w;
   }
 }
 

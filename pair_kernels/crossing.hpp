@@ -37,7 +37,7 @@ class CrossingGrid {
   int axis_, u_, v_;  // ray axis, the two projection axes
   std::int32_t nu_ = 1, nv_ = 1;
   double lo_u_ = 0, lo_v_ = 0, inv_u_ = 0, inv_v_ = 0;
-  std::vector<double> tri_;            // f*9: (u, v, w) of the three corners, w along the ray
+  std::vector<double> tri_;            // per triangle (cell order): projected box, edge functions, depths
   std::vector<std::int32_t> start_;    // CSR over cells
   std::vector<std::int32_t> items_;    // triangle ids
 };

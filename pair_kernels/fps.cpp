@@ -162,18 +162,24 @@ class FpsTree {
   // d = min(d, dist(point, q)) for every point
   void update(const T* q) { update(0, q); }
 
-  // d of input point j = value, maxima refreshed on its path
-  void set(std::int64_t j, V value) {
+  // tree slot of input point j
+  std::int64_t slot(std::int64_t j) {
     if (slot_.empty()) {
       slot_.resize(d_.size());
       for (std::size_t i = 0; i < d_.size(); ++i) slot_[tree_.index[i]] = static_cast<std::int64_t>(i);
     }
-    d_[slot_[j]] = value;
-    set_path(0, slot_[j]);
+    return slot_[j];
   }
 
-  // the distances in tree order, to initialise; then refresh_all()
+  // d of input point j = value, maxima refreshed on its path
+  void set(std::int64_t j, V value) {
+    d_[slot(j)] = value;
+    set_path(0, slot(j));
+  }
+
+  // the distances in tree order, to initialise or lower; then refresh_all() / refresh_slot()
   std::vector<V>& distances() { return d_; }
+  void refresh_slot(std::int64_t slot) { set_path(0, slot); }
   void refresh_all() {
     for (std::size_t id = tree_.nodes.size(); id-- > 0;) {
       if (tree_.nodes[id].left < 0) refresh_leaf(static_cast<std::int32_t>(id));
@@ -252,48 +258,47 @@ void fps_float32(const float* points, std::int64_t n, std::int64_t m, std::int64
 void fps_continue_float64(const double* points, std::int64_t n, const double* seeds, std::int64_t s,
                           std::int64_t m, std::int64_t* idx, double* dist) {
   FpsTree<Float64Euclidean> cloud(points, n);
-  // distance to the nearest seed, one cloud leaf at a time (tree order: neighbours follow each
-  // other): the seed nearest the leaf's first point (exact search, bounded first by the previous
-  // leaf's) bounds every point's answer by U, so only the seeds within U of the leaf's box are
-  // candidates, and each point takes the nearest of them
+  // Distances to the nearest seed, lazily. Each point starts at its distance to the nearest seed
+  // of the seed-tree leaf reached by descending towards its leaf's centre: an upper bound of its true value,
+  // which the picks only lower. When the largest value belongs to a leaf still bounded, that
+  // leaf is made exact (the seeds within its largest bound of its box are the candidates; each
+  // point takes the nearest) and the choice is made again; a chosen point always holds its exact
+  // distance. Leaves far from every seed-free region are never made exact.
   KdTree<double> st(seeds, s);
   const auto& ct = cloud.tree();
   std::vector<double>& d = cloud.distances();
+  std::vector<std::int32_t> leaf_of(n);  // slot -> leaf node
+  std::vector<char> exact(ct.nodes.size(), 0);
+  for (std::size_t id = 0; id < ct.nodes.size(); ++id) {
+    const auto& leaf = ct.nodes[id];
+    if (leaf.left >= 0) continue;
+    for (std::int64_t i = leaf.begin; i < leaf.end; ++i) leaf_of[i] = static_cast<std::int32_t>(id);
+    double centre[3];
+    for (int c = 0; c < 3; ++c) centre[c] = 0.5 * (leaf.lo[c] + leaf.hi[c]);
+    std::int32_t node = 0;
+    while (st.nodes[node].left >= 0) {
+      const auto &a = st.nodes[st.nodes[node].left], &b = st.nodes[st.nodes[node].right];
+      node = box_sq(centre, a.lo, a.hi) <= box_sq(centre, b.lo, b.hi) ? st.nodes[node].left : st.nodes[node].right;
+    }
+    const std::int64_t g0 = st.nodes[node].begin, g1 = st.nodes[node].end;
+    for (std::int64_t i = leaf.begin; i < leaf.end; ++i) {
+      double px = ct.xyz[0][i], py = ct.xyz[1][i], pz = ct.xyz[2][i], b = kInf;
+      for (std::int64_t k = g0; k < g1; ++k) {
+        double v = Float64Euclidean::squared(px - st.xyz[0][k], py - st.xyz[1][k], pz - st.xyz[2][k]);
+        b = v < b ? v : b;
+      }
+      d[i] = std::sqrt(b);
+    }
+  }
   std::vector<double> cx, cy, cz;
   std::int32_t stack[128];
-  int top = 0;
-  auto sq = [&](const double* p, std::int64_t k) {
-    return Float64Euclidean::squared(p[0] - st.xyz[0][k], p[1] - st.xyz[1][k], p[2] - st.xyz[2][k]);
-  };
-  std::int64_t near = 0;
-  for (const auto& leaf : ct.nodes) {
-    if (leaf.left >= 0) continue;
-    const double q0[3] = {ct.xyz[0][leaf.begin], ct.xyz[1][leaf.begin], ct.xyz[2][leaf.begin]};
-    double best = sq(q0, near);
-    top = 0;
-    stack[top++] = 0;
-    while (top) {
-      const auto& nd = st.nodes[stack[--top]];
-      if (box_sq(q0, nd.lo, nd.hi) >= best) continue;
-      if (nd.left < 0) {
-        for (std::int64_t k = nd.begin; k < nd.end; ++k) {
-          double v = sq(q0, k);
-          if (v < best) best = v, near = k;
-        }
-        continue;
-      }
-      std::int32_t a = nd.left, b = nd.right;
-      if (box_sq(q0, st.nodes[a].lo, st.nodes[a].hi) > box_sq(q0, st.nodes[b].lo, st.nodes[b].hi)) std::swap(a, b);
-      stack[top++] = b;
-      stack[top++] = a;
-    }
-    double bound = 0.0;
-    for (std::int64_t i = leaf.begin; i < leaf.end; ++i) {
-      const double p[3] = {ct.xyz[0][i], ct.xyz[1][i], ct.xyz[2][i]};
-      bound = std::max(bound, sq(p, near));
-    }
+  auto make_exact = [&](std::int32_t id) {
+    const auto& leaf = ct.nodes[id];
+    double bound = 0.0;  // squared: every point's current value bounds its nearest seed
+    for (std::int64_t i = leaf.begin; i < leaf.end; ++i) bound = std::max(bound, d[i] * d[i]);
+    bound *= 1.0 + 1e-12;  // the square of a rounded root
     cx.clear(), cy.clear(), cz.clear();
-    top = 0;
+    int top = 0;
     stack[top++] = 0;
     while (top) {
       const auto& nd = st.nodes[stack[--top]];
@@ -323,17 +328,25 @@ void fps_continue_float64(const double* points, std::int64_t n, const double* se
         double v0 = Float64Euclidean::squared(px - cx[k], py - cy[k], pz - cz[k]);
         b0 = v0 < b0 ? v0 : b0;
       }
-      d[i] = std::sqrt(std::min(b0, b1));
+      d[i] = std::min(d[i], std::sqrt(std::min(b0, b1)));
     }
-  }
+    exact[id] = 1;
+    cloud.refresh_slot(leaf.begin);
+  };
   cloud.refresh_all();
-  for (std::int64_t i = 0; i < m; ++i) {
+  for (std::int64_t i = 0; i < m;) {
     std::int64_t j = cloud.arg();
+    std::int32_t leaf = leaf_of[cloud.slot(j)];
+    if (!exact[leaf]) {
+      make_exact(leaf);
+      continue;
+    }
     double r = cloud.best();
     idx[i] = j;
     dist[i] = std::max(r, 0.0);
     cloud.set(j, -1.0);  // chosen: never again (distances are >= 0)
     if (r > 0.0) cloud.update(points + 3 * j);
+    ++i;
   }
 }
 

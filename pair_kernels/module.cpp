@@ -3,6 +3,7 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/pair.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/tuple.h>
 
 #include <cstdint>
@@ -227,17 +228,46 @@ NB_MODULE(_pair_kernels, m) {
       nb::arg("n_joints"), nb::arg("tol"), "Joint of largest blended weight (ties within tol: lowest) -> (q,) int32.");
 
   m.def(
-      "transform_indexed",
-      [](In<double, -1, 4, 4> mats, In<std::int64_t, -1> idx, In<double, -1, 3> points) {
+      "transform",
+      [](In<double, -1, 4, 4> mats, In<double, -1, 3> points, std::optional<In<std::int64_t, -1>> idx, bool float32)
+          -> nb::object {
         std::size_t n = points.shape(0);
-        if (idx.shape(0) != n) fail("idx and points must hold one row per point");
-        check_index(idx.data(), n, static_cast<std::int64_t>(mats.shape(0)), "idx", "mats");
+        const std::int64_t* ip = nullptr;
+        if (idx) {
+          if (idx->shape(0) != n) fail("idx and points must hold one row per point");
+          check_index(idx->data(), n, static_cast<std::int64_t>(mats.shape(0)), "idx", "mats");
+          ip = idx->data();
+        } else if (mats.shape(0) != 1) {
+          fail("without idx, mats must hold one matrix");
+        }
+        if (float32) {
+          auto out = empty<float>({n, 3});
+          {
+            nb::gil_scoped_release release;
+            transform<float>(mats.data(), ip, points.data(), static_cast<std::int64_t>(n), out.data());
+          }
+          return nb::cast(out);
+        }
         auto out = empty<double>({n, 3});
         {
           nb::gil_scoped_release release;
-          transform_indexed(mats.data(), idx.data(), points.data(), static_cast<std::int64_t>(n), out.data());
+          transform<double>(mats.data(), ip, points.data(), static_cast<std::int64_t>(n), out.data());
+        }
+        return nb::cast(out);
+      },
+      nb::arg("mats"), nb::arg("points"), nb::arg("idx") = nb::none(), nb::arg("float32") = false,
+      "out[i] = mats[idx[i]] (mats[0] without idx) applied to points[i] -> (n, 3) float64 (float32 when asked).");
+
+  m.def(
+      "transformed_bounds",
+      [](In<double, 4, 4> mat, In<double, -1, 3> points) {
+        auto out = empty<double>({2, 3});
+        {
+          nb::gil_scoped_release release;
+          transformed_bounds(mat.data(), points.data(), static_cast<std::int64_t>(points.shape(0)), out.data(),
+                             out.data() + 3);
         }
         return out;
       },
-      nb::arg("mats"), nb::arg("idx"), nb::arg("points"), "out[i] = mats[idx[i]] applied to points[i] -> (n, 3).");
+      nb::arg("mat"), nb::arg("points"), "Bounding box [lo, hi] (2, 3) of mat applied to points (inf/-inf when empty).");
 }

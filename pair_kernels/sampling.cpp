@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <vector>
 
 namespace pair_kernels {
 namespace {
@@ -33,9 +34,22 @@ void draw_samples(const double* vertices, const std::int64_t* faces, std::int64_
                   const double* r, const double* uv, std::int64_t n, double* points, double* normals,
                   std::int64_t* face_idx, double* bary) {
   double total = n_faces ? cum[n_faces - 1] : 0.0;
+  // guide table (Chen & Asau): guide[k] = first face whose running sum exceeds k * total / K, a
+  // lower bound of the answer for any target in bucket k, so the search starts there
+  const std::int64_t buckets = std::max<std::int64_t>(1, std::min<std::int64_t>(n_faces, n));
+  std::vector<std::int64_t> guide(buckets + 1);
+  for (std::int64_t k = 0, f = 0; k <= buckets; ++k) {
+    double edge = total * (static_cast<double>(k) / buckets);
+    while (f < n_faces && !(cum[f] > edge)) ++f;
+    guide[k] = f;
+  }
   for (std::int64_t i = 0; i < n; ++i) {
     double target = r[i] * total;
-    std::int64_t f = std::upper_bound(cum, cum + n_faces, target) - cum;  // first cum > target
+    // first cum > target lies in [guide[k], guide[k + 1]] for target's bucket k; one bucket of
+    // slack on each side covers the rounding of r * K and of the edges
+    std::int64_t k = std::min<std::int64_t>(buckets - 1, static_cast<std::int64_t>(r[i] * buckets));
+    std::int64_t lo = guide[std::max<std::int64_t>(k - 1, 0)], hi = guide[std::min(k + 2, buckets)];
+    std::int64_t f = std::upper_bound(cum + lo, cum + std::min(n_faces, hi + 1), target) - cum;
     f = std::min(f, n_faces - 1);
     double u = uv[2 * i], v = uv[2 * i + 1];
     if (u + v > 1.0) u = 1.0 - u, v = 1.0 - v;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <utility>
 
 namespace pair_kernels {
@@ -112,12 +113,26 @@ void dominant_joint(const std::int64_t* joints, const double* weights, std::int6
   }
 }
 
-void transform_indexed(const double* mats, const std::int64_t* idx, const double* points, std::int64_t n,
-                       double* out) {
+template <class T>
+void transform(const double* mats, const std::int64_t* idx, const double* points, std::int64_t n, T* out) {
   for (std::int64_t i = 0; i < n; ++i) {
-    const double* m = mats + 16 * idx[i];
+    const double* m = mats + (idx ? 16 * idx[i] : 0);
     const double* p = points + 3 * i;
-    for (int r = 0; r < 3; ++r) out[3 * i + r] = m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3];
+    for (int r = 0; r < 3; ++r)
+      out[3 * i + r] = static_cast<T>(m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3]);
+  }
+}
+template void transform<double>(const double*, const std::int64_t*, const double*, std::int64_t, double*);
+template void transform<float>(const double*, const std::int64_t*, const double*, std::int64_t, float*);
+
+void transformed_bounds(const double* m, const double* points, std::int64_t n, double* lo, double* hi) {
+  for (int r = 0; r < 3; ++r) lo[r] = std::numeric_limits<double>::infinity(), hi[r] = -lo[r];
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double* p = points + 3 * i;
+    for (int r = 0; r < 3; ++r) {
+      double v = m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3];
+      lo[r] = std::min(lo[r], v), hi[r] = std::max(hi[r], v);
+    }
   }
 }
 

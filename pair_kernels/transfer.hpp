@@ -17,8 +17,13 @@ void triangle_rotations(const double* src, const double* tgt, std::int64_t m, do
 void dominant_joint(const std::int64_t* joints, const double* weights, std::int64_t k, const std::int64_t* faces,
                     const std::int64_t* face_idx, const double* bary, std::int64_t n, double tol, std::int32_t* out);
 
-// out[i] = mats[idx[i]] (4x4 affine, row-major) applied to points[i]
-void transform_indexed(const double* mats, const std::int64_t* idx, const double* points, std::int64_t n,
-                       double* out);
+// out[i] = mats[idx[i]] (4x4 affine, row-major) applied to points[i]; idx null: mats[0] for all.
+// Each coordinate is m[r][0] x + m[r][1] y + m[r][2] z + m[r][3], summed in that order. T is
+// the output type (float32 outputs are rounded from the float64 result).
+template <class T>
+void transform(const double* mats, const std::int64_t* idx, const double* points, std::int64_t n, T* out);
+
+// the bounding box (lo[3], hi[3]) of transform(m, points) without storing it
+void transformed_bounds(const double* m, const double* points, std::int64_t n, double* lo, double* hi);
 
 }  // namespace pair_kernels

@@ -13,10 +13,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from datagen import _pair_kernels
 from datagen.constants import EPS_LENGTH, EXTENT
 from datagen.joint_names import normalize_joint_name
 
-__all__ = ["find_joint", "canonical_frame", "normalization", "similarity_inverse",
+__all__ = ["find_joint", "canonical_frame", "frame_bounds", "normalization", "similarity_inverse",
            "HIPS_NAMES", "LEFT_UP_LEG_NAMES", "RIGHT_UP_LEG_NAMES"]
 
 HIPS_NAMES = ("hips", "hip", "pelvis")
@@ -105,7 +106,22 @@ def canonical_frame(
     return frame
 
 
-def normalization(rigid: np.ndarray, point_sets: Sequence[np.ndarray], extent: float = EXTENT) -> np.ndarray:
+def frame_bounds(rigid: np.ndarray, point_sets: Sequence[np.ndarray]) -> np.ndarray:
+    """Bounding box of the point sets mapped by ``rigid``: rigid (4, 4) float, point_sets list of
+    (n_i, 3) float -> (2, 3) float64 [lo, hi] (inf / -inf when they hold no point). Each mapped
+    coordinate is summed in a fixed order (``pair_kernels``), so the box is the same everywhere."""
+    r = np.ascontiguousarray(rigid, dtype=np.float64)
+    if r.shape != (4, 4):
+        raise ValueError(f"rigid must be (4, 4), got {r.shape}")
+    box = np.array([[np.inf] * 3, [-np.inf] * 3])
+    for p in point_sets:
+        b = _pair_kernels.transformed_bounds(r, np.ascontiguousarray(p, dtype=np.float64).reshape(-1, 3))
+        box = np.array([np.minimum(box[0], b[0]), np.maximum(box[1], b[1])])
+    return box
+
+
+def normalization(rigid: np.ndarray, point_sets: Sequence[np.ndarray], extent: float = EXTENT,
+                  bounds: np.ndarray | None = None) -> np.ndarray:
     """Similarity ``N = S @ rigid`` fitting all point sets in ``[-extent, extent]^3``.
 
     Parameters
@@ -113,6 +129,8 @@ def normalization(rigid: np.ndarray, point_sets: Sequence[np.ndarray], extent: f
     rigid : (4, 4) float, e.g. :func:`canonical_frame` of the source pose.
     point_sets : list of (n_i, 3) float (source and target vertices), at least one point.
     extent : float > 0.
+    bounds : (2, 3) float or None, :func:`frame_bounds` of more point sets under the same
+      ``rigid`` (computed once for the sets that several pairs share).
 
     Returns
     -------
@@ -121,16 +139,11 @@ def normalization(rigid: np.ndarray, point_sets: Sequence[np.ndarray], extent: f
     the union's box spans exactly ``[-extent, extent]``.
     """
     r = np.asarray(rigid, dtype=np.float64)
-    if r.shape != (4, 4):
-        raise ValueError(f"rigid must be (4, 4), got {r.shape}")
     if not extent > 0:
         raise ValueError(f"extent must be > 0, got {extent}")
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    for p in point_sets:
-        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
-        if len(p):
-            q = p @ r[:3, :3].T + r[:3, 3]  # (n_i, 3)
-            lo, hi = np.minimum(lo, q.min(axis=0)), np.maximum(hi, q.max(axis=0))
+    lo, hi = frame_bounds(r, point_sets)
+    if bounds is not None:
+        lo, hi = np.minimum(lo, bounds[0]), np.maximum(hi, bounds[1])
     if not np.all(np.isfinite(lo)) or not np.all(np.isfinite(hi)):
         raise ValueError("point_sets hold no (finite) points to normalize")
     half = float(np.max(hi - lo)) / 2.0

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import constants
+from .. import _pair_kernels, constants
 
 
 def winding_number(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray, exact: bool = False
@@ -59,19 +59,23 @@ def winding_number(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray,
     return np.asarray(fn(v, f, q), dtype=np.float64)
 
 
+def _diagonal(vertices: np.ndarray) -> float:
+    """Bounding-box diagonal of vertices (v, 3) float."""
+    lo, hi = _pair_kernels.transformed_bounds(np.eye(4), np.ascontiguousarray(vertices, dtype=np.float64))
+    return float(np.linalg.norm(hi - lo))
+
+
 def probe_eps(vertices: np.ndarray) -> float:
     """Default probe offset: ``constants.OUTER_PROBE_EPS`` of the bounding-box diagonal.
     vertices : (v, 3) float."""
-    v = np.asarray(vertices, dtype=np.float64)
-    return constants.OUTER_PROBE_EPS * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    return constants.OUTER_PROBE_EPS * _diagonal(vertices)
 
 
 def contact_eps(vertices: np.ndarray) -> float:
     """Probe offset where parts touch: ``constants.OUTER_CONTACT_EPS`` of the bounding-box
     diagonal (surface within ``probe_eps`` of another part, not inside it, stays outer; the
     bind-pose decision, :func:`bind_hidden_faces`). vertices : (v, 3) float."""
-    v = np.asarray(vertices, dtype=np.float64)
-    return constants.OUTER_CONTACT_EPS * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    return constants.OUTER_CONTACT_EPS * _diagonal(vertices)
 
 
 def outer_mask(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray,
@@ -212,8 +216,6 @@ class OuterTest:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, eps: float | None = None,
                  accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None):
-        from .. import _pair_kernels
-
         v = np.ascontiguousarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         self.eps = probe_eps(v) if eps is None else float(eps)
