@@ -64,6 +64,36 @@ struct Box {
 
 }  // namespace
 
+void barycentric(const double* p, const double* a, const double* b, const double* c, double* out) {
+  double e0[3], e1[3], ep[3], e2[3];
+  for (int k = 0; k < 3; ++k) e0[k] = b[k] - a[k], e1[k] = c[k] - a[k], ep[k] = p[k] - a[k], e2[k] = c[k] - b[k];
+  double d00 = dot(e0, e0), d01 = dot(e0, e1), d11 = dot(e1, e1), d20 = dot(ep, e0), d21 = dot(ep, e1);
+  double denom = d00 * d11 - d01 * d01, d22 = dot(e2, e2);
+  double longest = std::max(std::max(d00, d11), d22);
+  if (denom > 1e-14 * longest * longest) {
+    double v = (d11 * d20 - d01 * d21) / denom, w = (d00 * d21 - d01 * d20) / denom;
+    out[0] = 1.0 - v - w, out[1] = v, out[2] = w;
+  } else {  // degenerate: the projection onto the longest edge (first of equals: ab, ac, bc)
+    static const int pairs[3][2] = {{0, 1}, {0, 2}, {1, 2}};
+    const double* corner[3] = {a, b, c};
+    double lens[3] = {d00, d11, d22};
+    int pick = 0;
+    for (int k = 1; k < 3; ++k)
+      if (lens[k] > lens[pick]) pick = k;
+    int i = pairs[pick][0], j = pairs[pick][1];
+    double seg[3], rel[3];
+    for (int k = 0; k < 3; ++k) seg[k] = corner[j][k] - corner[i][k], rel[k] = p[k] - corner[i][k];
+    double ll = dot(seg, seg);
+    double t = ll > 0 ? std::clamp(dot(rel, seg) / ll, 0.0, 1.0) : 0.0;
+    out[0] = out[1] = out[2] = 0.0;
+    out[i] = 1.0 - t;
+    out[j] += t;
+  }
+  double sum = 0.0;
+  for (int k = 0; k < 3; ++k) out[k] = std::max(out[k], 0.0), sum += out[k];
+  for (int k = 0; k < 3; ++k) out[k] /= sum;
+}
+
 double closest_on_triangle(const double* p, const double* a, const double* b, const double* c, double* out) {
   double ab[3], ac[3], ap[3], bp[3], cp[3];
   for (int k = 0; k < 3; ++k) {
@@ -198,8 +228,9 @@ std::int32_t TriangleBVH::build(std::vector<std::int32_t>& slots, const std::vec
 void TriangleBVH::load_triangles(const double* vertices) {
   for (std::int64_t s = 0; s < n_faces_; ++s) {
     const std::int64_t* f = &faces_[3 * order_[s]];
+    double* t = &tri_[9 * s];
     for (int k = 0; k < 3; ++k)
-      for (int c = 0; c < 3; ++c) tri_[9 * s + 3 * k + c] = vertices[3 * f[k] + c];
+      for (int c = 0; c < 3; ++c) t[3 * k + c] = vertices[3 * f[k] + c];
   }
 }
 
@@ -224,7 +255,7 @@ void TriangleBVH::refit(const double* vertices) {
 }
 
 void TriangleBVH::closest(const double* queries, std::int64_t n, std::int64_t* face, double* point,
-                          double* sq) const {
+                          double* sq, double* bary) const {
   if (n == 0) return;
   // Morton order of the queries' bounding box, 10 bits per axis
   double qlo[3] = {kInf, kInf, kInf}, qhi[3] = {-kInf, -kInf, -kInf};
@@ -244,7 +275,7 @@ void TriangleBVH::closest(const double* queries, std::int64_t n, std::int64_t* f
   }
   std::sort(keys.begin(), keys.end());
 
-  std::int32_t stack[128];
+  std::pair<std::int32_t, double> stack[128];  // (node, squared distance to its box)
   std::int64_t prev = -1;
   for (const auto& key : keys) {
     std::int64_t i = key.second;
@@ -258,13 +289,15 @@ void TriangleBVH::closest(const double* queries, std::int64_t n, std::int64_t* f
     }
     std::int64_t best_slot = prev;
     int top = 0;
-    stack[top++] = 0;
+    stack[top++] = {0, box_sq(q, nodes_[0].lo, nodes_[0].hi)};
     while (top) {
-      const Node& nd = nodes_[stack[--top]];
-      if (box_sq(q, nd.lo, nd.hi) > best) continue;
+      auto [id, dd] = stack[--top];
+      if (dd > best) continue;
+      const Node& nd = nodes_[id];
       if (nd.count > 0) {
         for (std::int32_t s = nd.first; s < nd.first + nd.count; ++s) {
-          double d = closest_on_triangle(q, &tri_[9 * s], &tri_[9 * s + 3], &tri_[9 * s + 6], tmp);
+          const double* t = &tri_[9 * s];
+          double d = closest_on_triangle(q, t, t + 3, t + 6, tmp);
           std::int64_t f = order_[s];
           if (d < best || (d == best && f < best_face)) {
             best = d, best_face = f, best_slot = s;
@@ -273,13 +306,17 @@ void TriangleBVH::closest(const double* queries, std::int64_t n, std::int64_t* f
         }
         continue;
       }
-      std::int32_t a = static_cast<std::int32_t>(&nd - nodes_.data()) + 1, b = nd.first;
+      std::int32_t a = id + 1, b = nd.first;
       double da = box_sq(q, nodes_[a].lo, nodes_[a].hi), db = box_sq(q, nodes_[b].lo, nodes_[b].hi);
       if (da > db) std::swap(a, b), std::swap(da, db);
-      if (db <= best) stack[top++] = b;  // farther child last out
-      if (da <= best) stack[top++] = a;
+      if (db <= best) stack[top++] = {b, db};  // farther child last out
+      if (da <= best) stack[top++] = {a, da};
     }
     prev = best_slot;
+    if (bary) {
+      const double* t = &tri_[9 * best_slot];
+      barycentric(bp, t, t + 3, t + 6, bary + 3 * i);
+    }
     face[i] = best_face;
     std::copy(bp, bp + 3, point + 3 * i);
     sq[i] = best;

@@ -19,7 +19,10 @@ class TriangleBVH {
   // For each query q: the face f minimising (squared distance to f, f) (so the lowest face
   // index among exact ties), its closest point and squared distance. Queries are processed in
   // Morton order of their bounding box (coherent traversals); results do not depend on it.
-  void closest(const double* queries, std::int64_t n, std::int64_t* face, double* point, double* sq) const;
+  // bary (optional, n*3): the barycentric coordinates of each closest point in its face (as
+  // barycentric() below).
+  void closest(const double* queries, std::int64_t n, std::int64_t* face, double* point, double* sq,
+               double* bary = nullptr) const;
 
   std::int64_t n_vertices() const { return n_vertices_; }
   std::int64_t n_faces() const { return n_faces_; }
@@ -46,5 +49,10 @@ class TriangleBVH {
 // (no interior region) gives the closest point on its three edges. Writes the point, returns the
 // squared distance.
 double closest_on_triangle(const double* p, const double* a, const double* b, const double* c, double* out);
+
+// Barycentric coordinates of p (a point on, or projected onto the plane of, triangle abc),
+// clipped to >= 0 and renormalized; a degenerate triangle (area below 1e-14 of the squared
+// longest edge) uses the projection onto its longest edge. out: 3 doubles.
+void barycentric(const double* p, const double* a, const double* b, const double* c, double* out);
 
 }  // namespace pair_kernels

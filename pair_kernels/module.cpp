@@ -118,14 +118,17 @@ NB_MODULE(_pair_kernels, m) {
             auto face = empty<std::int64_t>({n});
             auto point = empty<double>({n, 3});
             auto sq = empty<double>({n});
+            auto bary = empty<double>({n, 3});
             {
               nb::gil_scoped_release release;
-              self.closest(queries.data(), static_cast<std::int64_t>(n), face.data(), point.data(), sq.data());
+              self.closest(queries.data(), static_cast<std::int64_t>(n), face.data(), point.data(), sq.data(),
+                           bary.data());
             }
-            return std::make_tuple(face, point, sq);
+            return std::make_tuple(face, point, sq, bary);
           },
           nb::arg("queries"),
-          "Exact closest points -> (face (q,) int64: lowest index among exact ties, point (q, 3), squared distance (q,)).")
+          "Exact closest points -> (face (q,) int64: lowest index among exact ties, point (q, 3), squared distance "
+          "(q,), barycentric coordinates (q, 3) in the face).")
       .def_prop_ro("n_vertices", &TriangleBVH::n_vertices)
       .def_prop_ro("n_faces", &TriangleBVH::n_faces);
 
@@ -154,6 +157,22 @@ NB_MODULE(_pair_kernels, m) {
       .def_prop_ro("axis", &CrossingGrid::axis)
       .def_prop_ro("cells", &CrossingGrid::cells)
       .def_prop_ro("entries", &CrossingGrid::entries);
+
+  m.def(
+      "barycentric",
+      [](In<double, -1, 3> points, In<double, -1, 3> a, In<double, -1, 3> b, In<double, -1, 3> c) {
+        std::size_t n = points.shape(0);
+        if (a.shape(0) != n || b.shape(0) != n || c.shape(0) != n) fail("points, a, b, c must hold the same rows");
+        auto out = empty<double>({n, 3});
+        {
+          nb::gil_scoped_release release;
+          for (std::size_t i = 0; i < n; ++i)
+            barycentric(points.data() + 3 * i, a.data() + 3 * i, b.data() + 3 * i, c.data() + 3 * i, out.data() + 3 * i);
+        }
+        return out;
+      },
+      nb::arg("points"), nb::arg("a"), nb::arg("b"), nb::arg("c"),
+      "Barycentric coordinates of points in triangles (a, b, c) (clipped, renormalized; degenerate: longest edge).");
 
   m.def(
       "cumulative_areas",

@@ -9,9 +9,9 @@ is not used: it is ~10x slower and ties candidates within an absolute 1e-8, whic
 triangle for ~9 % of the queries on a small-unit mesh such as Xbot as trimesh loads it (1.8 cm
 tall).
 
-Barycentric coordinates are computed here (not ``igl.barycentric_coordinates``) so that
-degenerate (zero-area) triangles get finite coordinates: the closest point of such a triangle
-lies on its longest edge, and the coordinates put it there.
+Barycentric coordinates are computed here (``pair_kernels``, not ``igl.barycentric_coordinates``)
+so that degenerate (zero-area) triangles get finite coordinates: the closest point of such a
+triangle lies on its longest edge, and the coordinates put it there.
 """
 
 from __future__ import annotations
@@ -60,47 +60,10 @@ def barycentric(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray)
       projection onto their longest edge (the third coordinate 0); a triangle collapsed to a
       point gives ``(1, 0, 0)``.
     """
-    p = np.asarray(points, dtype=np.float64)
-    e0, e1, ep = b - a, c - a, p - a  # (q, 3) each
-    d00 = np.einsum("ij,ij->i", e0, e0)
-    d01 = np.einsum("ij,ij->i", e0, e1)
-    d11 = np.einsum("ij,ij->i", e1, e1)
-    d20 = np.einsum("ij,ij->i", ep, e0)
-    d21 = np.einsum("ij,ij->i", ep, e1)
-    denom = d00 * d11 - d01 * d01  # (q,) = |e0 x e1|^2
-    e2 = c - b
-    d22 = np.einsum("ij,ij->i", e2, e2)
-    longest = np.maximum(np.maximum(d00, d11), d22)  # (q,) squared longest edge
-    ok = denom > 1e-14 * longest * longest
-    bary = np.zeros((len(p), 3))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = (d11 * d20 - d01 * d21) / denom
-        w = (d00 * d21 - d01 * d20) / denom
-    bary[ok, 1] = v[ok]
-    bary[ok, 2] = w[ok]
-    bary[ok, 0] = 1.0 - v[ok] - w[ok]
-    bad = np.flatnonzero(~ok)
-    if len(bad):
-        # project onto the longest edge: (i, j) corner pair with weights (1 - t, t)
-        corners = np.stack([a[bad], b[bad], c[bad]], axis=1)  # (m, 3, 3)
-        pairs = np.array([[0, 1], [0, 2], [1, 2]])
-        lens = np.stack([d00[bad], d11[bad], d22[bad]], axis=1)  # (m, 3) edges ab, ac, bc
-        pick = np.argmax(lens, axis=1)  # (m,)
-        i, j = pairs[pick, 0], pairs[pick, 1]
-        rows = np.arange(len(bad))
-        pi, pj = corners[rows, i], corners[rows, j]  # (m, 3)
-        seg = pj - pi
-        ll = np.einsum("ij,ij->i", seg, seg)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(ll > 0, np.einsum("ij,ij->i", p[bad] - pi, seg) / ll, 0.0)
-        t = np.clip(t, 0.0, 1.0)
-        sub = np.zeros((len(bad), 3))
-        sub[rows, i] = 1.0 - t
-        sub[rows, j] += t
-        bary[bad] = sub
-    np.maximum(bary, 0.0, out=bary)
-    bary /= bary.sum(axis=1, keepdims=True)
-    return bary
+    def arr(x):
+        return np.ascontiguousarray(x, dtype=np.float64)
+
+    return np.asarray(_pair_kernels.barycentric(arr(points), arr(a), arr(b), arr(c)))
 
 
 class MeshQuery:
@@ -149,9 +112,7 @@ class MeshQuery:
             raise ValueError(f"queries must be (q, 3), got {q.shape}")
         if not np.all(np.isfinite(q)):
             raise ValueError("queries contain NaN or inf")
-        face_idx, points, sq = (np.asarray(a) for a in self._tree.closest(q))
-        tri = self.vertices[self.faces[face_idx]]  # (q, 3 corners, 3)
-        bary = barycentric(points, tri[:, 0], tri[:, 1], tri[:, 2])
+        face_idx, points, sq, bary = (np.asarray(a) for a in self._tree.closest(q))  # bary as barycentric()
         return points, face_idx, bary, np.sqrt(sq)
 
 
