@@ -66,19 +66,21 @@ class PairParams:
 
 @dataclass(slots=True)
 class StageTimer:
-    """Seconds per stage, and the stage running now (so a failure can name its stage)."""
+    """Seconds per stage, and the stage running now (so a failure can name its stage); ``clock``
+    is wall time by default (``time.process_time`` for CPU seconds on a shared machine)."""
 
     seconds: dict = field(default_factory=dict)
     current: str = ""
+    clock: object = time.perf_counter
 
     @contextmanager
     def __call__(self, stage: str):
         self.current = stage
-        t0 = time.perf_counter()
+        t0 = self.clock()
         try:
             yield
         finally:
-            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + self.clock() - t0
 
 
 class Skinner:
