@@ -8,8 +8,16 @@ few seeded shoulder/elbow/hip/knee rotations. Sizes are the paper's (32768 point
 512 completion anchors, alpha 0.02, offset 0.001).
 
 Per character: ``make_source`` once and ``make_pair`` for the 4 targets (``StageTimer`` gives
-the stages), then ``write_shard`` of the 4 records into a temporary folder; best of ``REPS``
-repetitions by total time (every stage reported from that one repetition). Peers, on the
+the stages, CPU seconds: the machine may be shared), then ``write_shard`` of the 4 records into a
+temporary folder; best of ``REPS`` repetitions by total time (every stage reported from that one
+repetition). The same at 8 and 16 targets per source (pairs/s/core and everything but the wrap
+per pair). The naive peer pipeline (``bench/pair_peer.py``: pymeshlab's alpha wrap, trimesh's
+sampling and closest points, fpsample, libigl's fast winding number for the outer targets, an
+in-place numpy continuation, pyarrow's default write) makes the same records from the same
+inputs, timed alternately with ours (CPU seconds, one core). The dense case: Xbot subdivided to
+4x and 16x its faces (the same surface), each level in a fresh process (its peak RSS alone):
+wrap, closest points of the source samples, everything but the wrap per pair, and the exactness
+checks on the full-resolution mesh. Peers, on the
 pipeline's own inputs of that repetition: area sampling of the source wrap and of the posed
 target vs ``trimesh.sample.sample_surface``; exact closest points of the wrap samples on the
 posed clean source vs ``trimesh.proximity.closest_point`` (with its error rate against our
@@ -60,8 +68,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import fpsample  # noqa: E402
 import trimesh  # noqa: E402
 
+from bench import pair_peer  # noqa: E402
 from bench._results import best_of, write_section  # noqa: E402
-from bench.pair_stages import KDLINE_HEIGHT, greedy_ok  # noqa: E402
+from bench.pair_peer import KDLINE_HEIGHT  # noqa: E402
+from bench.pair_stages import greedy_ok  # noqa: E402
 from datagen.assets.bvh import read_bvh  # noqa: E402
 from datagen.assets.loader import load_character  # noqa: E402
 from datagen.assets.motion import Pose  # noqa: E402
@@ -82,16 +92,22 @@ REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 XBOT = REALDATA / "characters" / "Xbot.glb"
 CLIP = REALDATA / "motions" / "mixamo_test_freebvh.bvh"
 CLIP_FRAMES = (10, 25, 40, 55, 68)  # source, then the 4 targets
+MORE_FRAMES = (18, 32, 47, 61, 0, 5, 14, 21, 29, 36, 44, 51)  # then up to 16 targets
 N_TARGETS = 4
+TARGET_COUNTS = (4, 8, 16)  # targets per source (manifest [pairs] targets_per_source)
 REPS = 3
+PEER_REPS = 2
+DENSE_LEVELS = (0, 1, 2)  # Xbot's faces split in four this many times: 49k, 196k, 786k
 SAMPLING_REPS = 21  # sampling takes ~10 ms: many alternating repetitions
 BRUTE_QUERIES = 64  # closest-point queries checked against every face
 SEED = 0
 
-# targets (issue 5), never loosened
-MAX_REST_S = 0.2       # everything but the wrap, per pair
-MIN_PAIRS_PER_S = 3.0  # including the wrap and the shard write, one core
-MAX_RSS_MB = 1536.0
+# targets (issues 5 and 19), never loosened
+MAX_REST_S = 0.05      # everything but the wrap, per pair
+MIN_PAIRS_PER_S = 5.5  # including the wrap and the shard write, one core, Xbot at 4 targets
+MIN_PEER_SPEEDUP = 4.0  # pairs/s against the naive peer pipeline
+MAX_RSS_MB = 400.0     # peak RSS of a worker on Xbot
+MAX_DENSE_RATIO = 2.0  # everything per pair at 786k faces vs 49k
 MIN_CLOSEST_SPEEDUP = 8.0
 MAX_FPS_RATIO = 1.5
 MAX_SAMPLING_RATIO = 1.0
@@ -129,8 +145,8 @@ def bent_poses(character, n: int, seed: int) -> Pose:
     return pose
 
 
-def load_inputs() -> list[tuple[str, object, Pose, str]]:
-    """(label, character, poses (1 + N_TARGETS), how the poses were made) per benchmark character."""
+def load_inputs(n_targets: int = N_TARGETS) -> list[tuple[str, object, Pose, str]]:
+    """(label, character, poses (1 + n_targets), how the poses were made) per benchmark character."""
     clip = read_bvh(CLIP) if CLIP.exists() else None
     chars = []
     if XBOT.exists():
@@ -139,9 +155,10 @@ def load_inputs() -> list[tuple[str, object, Pose, str]]:
     out = []
     for c in chars:
         if clip is not None:
-            poses, how = retarget(clip, c, frames=list(CLIP_FRAMES)), f"{CLIP.name} frames {list(CLIP_FRAMES)}"
+            frames = list((CLIP_FRAMES + MORE_FRAMES)[:1 + n_targets])
+            poses, how = retarget(clip, c, frames=frames), f"{CLIP.name} frames {frames}"
         else:
-            poses, how = bent_poses(c, 1 + N_TARGETS, SEED), "bind pose + seeded limb rotations"
+            poses, how = bent_poses(c, 1 + n_targets, SEED), "bind pose + seeded limb rotations"
         label = f"{c.name} ({len(c.faces)} faces, {c.n_joints} joints)"
         out.append((label, c, poses, how))
     return out
@@ -152,23 +169,30 @@ def one_pose(poses: Pose, i: int) -> Pose:
 
 
 def run_source(skinner: Skinner, poses: Pose, params: PairParams, out_dir: Path) -> dict:
-    """One source, N_TARGETS pairs, one shard of them. Seconds per stage (source / targets
-    summed / write) and the Source (the peers' inputs)."""
+    """One source (poses[0]), a pair per other pose, one shard of them. CPU seconds per stage
+    (source / targets summed / write) and the Source (the peers' inputs)."""
     rng = np.random.default_rng(SEED)
-    t_src, t_tgt = StageTimer(), StageTimer()
-    t0 = time.perf_counter()
+    t_src, t_tgt = StageTimer(clock=time.process_time), StageTimer(clock=time.process_time)
+    t0 = time.process_time()
     src = make_source(skinner, one_pose(poses, 0), params, rng, t_src)
     records = []
-    for i in range(1, 1 + N_TARGETS):
+    for i in range(1, len(poses.rotations)):
         ids = {"pair_id": f"bench-{i}", "split": "train", "character": skinner.character.name,
                "source_motion": "bench", "source_frame": 0, "target_motion": "bench", "target_frame": i}
         records.append(make_pair(skinner, src, one_pose(poses, i), params, rng, ids, t_tgt))
-    t1 = time.perf_counter()
+    t1 = time.process_time()
     meta = SchemaMeta(params.n_points, params.n_anchors, params.n_completion, "float32", "bench")
     info = write_shard(records, out_dir / "shard-00000.parquet", meta)
-    t2 = time.perf_counter()
+    t2 = time.process_time()
     return {"source": dict(t_src.seconds), "targets": dict(t_tgt.seconds), "pairs_s": t1 - t0,
-            "write": t2 - t1, "total": t2 - t0, "src": src, "bytes": info.bytes}
+            "write": t2 - t1, "total": t2 - t0, "src": src, "bytes": info.bytes, "records": records,
+            "k": len(records)}
+
+
+def rest_per_pair(run: dict) -> float:
+    """Everything but the wrap (and the shard write), CPU seconds per pair of a run_source result."""
+    s, t = run["source"], run["targets"]
+    return (sum(s.values()) - s.get("wrap", 0.0) + sum(t.values())) / run["k"]
 
 
 def brute_closest_distance(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray) -> np.ndarray:
@@ -360,15 +384,15 @@ def bench_character(label, c, poses, how, params) -> tuple[list[str], list[str],
     stage_rows.append(f"| {label} | shard write ({k} records, {best['bytes'] / 1e6:.1f} MB) | "
                       f"{best['write'] * 1e3:.1f} | {best['write'] / k * 1e3:.1f} |")
 
-    rest = (sum(s.values()) - s.get("wrap", 0.0) + sum(t.values())) / k
+    rest = rest_per_pair(best)
     rate = k / best["total"]
     target_rows = [
-        f"| {label} | everything but the wrap, per pair | {rest:.3f} s | <= {MAX_REST_S} s | "
-        f"{verdict(rest <= MAX_REST_S)} |",
+        f"| {label} | everything but the wrap, per pair | {rest:.3f} s ({rest + best['write'] / k:.3f} s with the "
+        f"shard write) | <= {MAX_REST_S} s | {verdict(rest <= MAX_REST_S)} |",
         f"| {label} | pairs/s/core incl. wrap + shard write | {rate:.2f} (wrap {s.get('wrap', 0.0):.3f} s per "
         f"source, {len(best['src'].wrap_faces)} faces; totals {', '.join(f'{x:.2f}' for x in totals)} s) | "
-        f">= {MIN_PAIRS_PER_S} | {verdict(rate >= MIN_PAIRS_PER_S)} |",
-        f"| {label} | peak RSS (process so far) | {rss:.0f} MiB | <= {MAX_RSS_MB:.0f} MiB | "
+        f">= {MIN_PAIRS_PER_S} (Xbot) | {verdict(rate >= MIN_PAIRS_PER_S) if 'Xbot' in label else '-'} |",
+        f"| {label} | peak RSS (process so far) | {rss:.0f} MiB | <= {MAX_RSS_MB:.0f} MiB (Xbot) | "
         f"{verdict(rss <= MAX_RSS_MB)} |",
     ]
 
@@ -376,10 +400,129 @@ def bench_character(label, c, poses, how, params) -> tuple[list[str], list[str],
     return stage_rows, target_rows, best["src"]
 
 
+def rate_rows(params) -> list[str]:
+    """Markdown rows: pairs/s/core and everything but the wrap per pair at TARGET_COUNTS targets
+    per source (best of 2 runs after a warm-up, CPU seconds)."""
+    rows = []
+    for k in TARGET_COUNTS:
+        for label, c, poses, _ in load_inputs(k):
+            skinner = Skinner(c, params.skinning)
+            with tempfile.TemporaryDirectory(prefix="bench-pair-") as tmp:
+                run_source(skinner, poses, params, Path(tmp))
+                best = min((run_source(skinner, poses, params, Path(tmp)) for _ in range(2)), key=lambda r: r["total"])
+            rate = k / best["total"]
+            rows.append(f"| {label} | {k} | {best['source'].get('wrap', 0.0):.3f} | {rest_per_pair(best):.3f} | "
+                        f"{best['write'] / k:.3f} | {rate:.2f} |")
+            print(rows[-1], flush=True)
+    return rows
+
+
+def peer_pipeline_rows(params) -> list[str]:
+    """Markdown rows: ours (make_source, make_pair, write_shard) vs the naive peer pipeline
+    (bench/pair_peer.py) on the same character and poses, N_TARGETS per source, alternately,
+    PEER_REPS each; pairs/s from CPU seconds incl. wrap and write. Both shards validate."""
+    from datagen.shards.validate import validate_shard
+
+    rows = []
+    meta = SchemaMeta(params.n_points, params.n_anchors, params.n_completion, "float32", "bench")
+    for label, c, poses, _ in load_inputs():
+        skinner = Skinner(c, params.skinning)
+        skinner.hidden_faces()
+        hidden = pair_peer.peer_hidden_faces(c)  # once per character, as ours: not counted
+
+        def ids_of(i):
+            return {"pair_id": f"peer-{i}", "split": "train", "character": c.name, "source_motion": "bench",
+                    "source_frame": 0, "target_motion": "bench", "target_frame": i}
+
+        ours, peer, problems = [], [], []
+        with tempfile.TemporaryDirectory(prefix="bench-pair-") as tmp:
+            run_source(skinner, poses, params, Path(tmp))  # warm-up
+            for _ in range(PEER_REPS):
+                ours.append(run_source(skinner, poses, params, Path(tmp))["total"])
+                problems += validate_shard(Path(tmp) / "shard-00000.parquet")
+                seconds, records = pair_peer.peer_pairs(c, poses, params, hidden, SEED, ids_of)
+                write = pair_peer.peer_write(records, meta, Path(tmp) / "peer.parquet")
+                peer.append((sum(seconds.values()) + write, seconds, write))
+                problems += validate_shard(Path(tmp) / "peer.parquet")
+        k = len(poses.rotations) - 1
+        t_ours = min(ours)
+        t_peer, st, write = min(peer, key=lambda x: x[0])
+        ratio = (k / t_ours) / (k / t_peer)
+        stages = ", ".join(f"{name} {v:.2f}" for name, v in st.items())
+        rows.append(f"| {label} | {k / t_ours:.2f} | {k / t_peer:.2f} ({stages}, write {write:.2f} s) | {ratio:.1f}x | "
+                    f">= {MIN_PEER_SPEEDUP:g}x | {verdict(ratio >= MIN_PEER_SPEEDUP)} | "
+                    f"{'both validate' if not problems else f'{len(problems)} problems: {problems[0]}'} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+def dense_level(level: int, params) -> dict:
+    """One dense level in this process: Xbot's faces split in four ``level`` times; CPU seconds of
+    the wrap, of the closest points of the source samples (tree refit + query), of everything but
+    the wrap per pair (N_TARGETS targets), peak RSS, and the exactness checks on that mesh."""
+    c = load_character(XBOT)
+    c = pair_peer.subdivided(c, level) if level else c
+    poses = retarget(read_bvh(CLIP), c, frames=list(CLIP_FRAMES))
+    skinner = Skinner(c, params.skinning)
+    skinner.hidden_faces()
+    skinner.outer_parts()
+    with tempfile.TemporaryDirectory(prefix="bench-pair-") as tmp:
+        run_source(skinner, poses, params, Path(tmp))
+        best = min((run_source(skinner, poses, params, Path(tmp)) for _ in range(2)), key=lambda r: r["total"])
+    src = best["src"]
+    query = skinner.mesh_query(src.vertices)
+    t_closest = min(best_cpu(lambda: query.closest(src.points)) for _ in range(3))
+    _, _, _, dist = query.closest(src.points)
+    sub = np.random.default_rng(SEED).choice(len(src.points), 16, replace=False)
+    brute = brute_closest_distance(src.vertices, np.asarray(c.faces, np.int64), src.points[sub])
+    diag = float(np.linalg.norm(src.vertices.max(0) - src.vertices.min(0)))
+    rec = best["records"][0]
+    return {"faces": len(c.faces), "wrap": best["source"]["wrap"], "wrap_faces": len(src.wrap_faces),
+            "closest": t_closest, "rest": rest_per_pair(best), "write": best["write"] / best["k"],
+            "total": best["total"] / best["k"], "rss": peak_rss_mb(),
+            "closest_err": float(np.abs(dist[sub] - brute).max() / diag),
+            "fps_ok": bool(greedy_ok(src.points, src.anchor_idx)),
+            "comp_ok": bool(np.all(np.diff(rec.completion_dist) <= 0))}
+
+
+def dense_rows(params) -> list[str]:
+    """Markdown rows of the dense case, each level in a fresh process (its own peak RSS)."""
+    import json
+
+    out = []
+    for level in DENSE_LEVELS:
+        env = dict(os.environ, **{v: "1" for v in THREAD_VARS}, **{PIN_ENV: "1"})
+        res = subprocess.run([sys.executable, os.path.abspath(__file__), "--dense-level", str(level)], env=env,
+                             capture_output=True, text=True)
+        if res.returncode:
+            out.append({"faces": f"level {level} failed: {res.stderr.strip().splitlines()[-1:]}"})
+            continue
+        out.append(json.loads(res.stdout.strip().splitlines()[-1]))
+        print(out[-1], flush=True)
+    base = out[0].get("total")
+    rows = []
+    for d in out:
+        if "total" not in d:
+            rows.append(f"| {d['faces']} | | | | | | | |")
+            continue
+        ratio = d["total"] / base if base else float("nan")
+        rows.append(f"| {d['faces']} | {d['wrap']:.2f} ({d['wrap_faces']} faces) | {d['closest'] * 1e3:.0f} | "
+                    f"{d['rest']:.3f} | {d['total']:.3f} | {ratio:.2f}x (<= {MAX_DENSE_RATIO:g}x: "
+                    f"{verdict(ratio <= MAX_DENSE_RATIO)}) | {d['rss']:.0f} | closest vs brute force "
+                    f"{d['closest_err']:.0e} of the diagonal, FPS farthest {d['fps_ok']}, completion non-increasing "
+                    f"{d['comp_ok']} |")
+    return rows
+
+
 def main(argv: list[str]) -> int:
     quick = "--quick" in argv
     cpu = pin_one_core()
     params = PairParams()
+    if "--dense-level" in argv:  # a child of dense_rows
+        import json
+
+        print(json.dumps(dense_level(int(argv[argv.index("--dense-level") + 1]), params)))
+        return 0
     stage_rows, target_rows, hows, done = [], [], [], []
     for label, c, poses, how in load_inputs():  # the pipeline first: its RSS without the peers'
         a, b, src = bench_character(label, c, poses, how, params)
@@ -387,6 +530,9 @@ def main(argv: list[str]) -> int:
         target_rows += b
         hows.append(f"{label}: {how}")
         done.append((label, c, src, poses))
+    rates_md = rate_rows(params)
+    pipeline_md = peer_pipeline_rows(params)
+    dense_md = dense_rows(params) if XBOT.exists() and "--no-dense" not in argv else ["| (skipped) | | | | | | | |"]
     peers_md = [row for label, c, src, _ in done for row in peer_rows(label, c, src, params, quick)]
     outer_md = [outer_row(label, c, poses, params) for label, c, _, poses in done]
     real_md = realdata_rows(params) if XBOT.exists() else ["| (../shared/realdata absent) | | |"]
@@ -397,7 +543,7 @@ def main(argv: list[str]) -> int:
         f"pinned to CPU {cpu} with 1 BLAS/OpenMP thread; best of {REPS} after a warm-up (all stages from that "
         f"run). Poses: {'; '.join(hows)}. Load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}.",
         "",
-        "| character | stage | ms (whole source, 4 targets) | ms per pair |",
+        "| character | stage | CPU ms (whole source, 4 targets) | CPU ms per pair |",
         "|---|---|---|---|",
         *stage_rows,
         "",
@@ -405,9 +551,36 @@ def main(argv: list[str]) -> int:
         f"{N_TARGETS}); `targets: target` is bone rigid motion, anchor transfer, normalization and "
         "the completion FPS. Character load and retargeting happen once per shard and are not counted.",
         "",
-        "| character | target (issue 5) | measured | target | verdict |",
+        "| character | target (issues 5, 19) | measured | target | verdict |",
         "|---|---|---|---|---|",
         *target_rows,
+        "",
+        "Targets per source (a manifest setting): CPU seconds per source of the wrap, per pair of everything "
+        "else and of the shard write, and pairs/s/core with both (best of 2 after a warm-up):",
+        "",
+        "| character | targets per source | wrap s per source | everything but the wrap s per pair | "
+        "shard write s per pair | pairs/s/core |",
+        "|---|---|---|---|---|---|",
+        *rates_md,
+        "",
+        f"End to end against the naive peer pipeline (bench/pair_peer.py), same character and poses, "
+        f"{N_TARGETS} targets per source, one core, CPU seconds incl. wrap and shard write, alternately "
+        f"(best of {PEER_REPS}); the peer's stage seconds for the whole source:",
+        "",
+        "| character | ours pairs/s | naive peer pairs/s (stage s) | ours vs peer | target | verdict | records |",
+        "|---|---|---|---|---|---|---|",
+        *pipeline_md,
+        "",
+        "Dense meshes: Xbot with every face split in four 0, 1, 2 times (same surface; skin weights of a "
+        "new vertex the mean of its edge's), each level in a fresh process; wrap CPU s per source, closest "
+        "points of the 32768 source samples (refit + query), CPU s per pair (4 targets), the ratio to the "
+        "49k-face level, peak RSS, and the exactness checks on that full-resolution mesh. The wrap input "
+        "is the full mesh (no simplification), so the wrap's result is the wrap of the full mesh:",
+        "",
+        "| faces | wrap s | closest points ms | everything but the wrap s per pair | everything s per pair "
+        "(incl. wrap, write) | vs 49k faces | peak RSS MiB | exactness |",
+        "|---|---|---|---|---|---|---|---|",
+        *dense_md,
         "",
         "Peers on the same inputs (the best run's source wrap, posed meshes and wrap samples):",
         "",

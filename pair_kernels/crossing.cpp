@@ -8,19 +8,23 @@
 namespace pair_kernels {
 namespace {
 
-// sign of the 2-D edge function E = A qu + B qv + C of an edge (A = av - bv, B = bu - au,
-// C = au bv - av bu: exactly negated for the edge reversed), ties by simulation of simplicity
-// (q moved by (d, d^2): the sign of A, else of B); 0 only for a degenerate edge
-inline int edge_sign(const double* e, double qu, double qv, double* value) {
-  double v = e[0] * qu + e[1] * qv + e[2];
+// sign of the 2-D edge function E = (a - q) x (b - q) of edge (a, b) at q: the same two products
+// for the edge reversed, so exactly negated; exactly 0 when q is a corner (the differences
+// vanish). Ties by simulation of simplicity (q moved by (d, d^2), d -> 0+: the sign of
+// dE/dqu = av - bv, else of dE/dqv = bu - au); 0 only for a degenerate edge.
+inline int edge_sign(const double* a, const double* b, double qu, double qv, double* value) {
+  double v = (a[0] - qu) * (b[1] - qv) - (a[1] - qv) * (b[0] - qu);
   *value = v;
   if (v > 0) return 1;
   if (v < 0) return -1;
-  if (e[0] != 0) return e[0] > 0 ? 1 : -1;
-  return e[1] > 0 ? 1 : (e[1] < 0 ? -1 : 0);
+  double d1 = a[1] - b[1];
+  if (d1 != 0) return d1 > 0 ? 1 : -1;
+  double d2 = b[0] - a[0];
+  return d2 > 0 ? 1 : (d2 < 0 ? -1 : 0);
 }
 
-constexpr int kStride = 16;  // per triangle: projected box, three edge functions, corner depths
+// per triangle: projected box (4), projected corners a, b, c (6), their depths along the ray (3)
+constexpr int kStride = 13;
 
 constexpr std::int64_t kMaxCellsPerAxis = 4096;
 
@@ -101,13 +105,7 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
     double* t = &tri_[kStride * static_cast<std::size_t>(slot[f])];
     t[0] = std::min({pu[0], pu[1], pu[2]}), t[1] = std::max({pu[0], pu[1], pu[2]});
     t[2] = std::min({pv[0], pv[1], pv[2]}), t[3] = std::max({pv[0], pv[1], pv[2]});
-    for (int e = 0; e < 3; ++e) {  // edge (k, k+1): E(q) = A qu + B qv + C
-      int a = e, b = (e + 1) % 3;
-      t[4 + 3 * e] = pv[a] - pv[b];
-      t[5 + 3 * e] = pu[b] - pu[a];
-      t[6 + 3 * e] = pu[a] * pv[b] - pv[a] * pu[b];
-    }
-    t[13] = pw[0], t[14] = pw[1], t[15] = pw[2];
+    for (int k = 0; k < 3; ++k) t[4 + 2 * k] = pu[k], t[5 + 2 * k] = pv[k], t[10 + k] = pw[k];
   }
   start_ = count;
   items_.resize(count.back());
@@ -148,10 +146,10 @@ void CrossingGrid::winding(const double* queries, std::int64_t n, std::int32_t* 
         const double* t = &tri_[kStride * static_cast<std::size_t>(items_[k])];
         if (qu < t[0] || qu > t[1] || qv < t[2] || qv > t[3]) continue;  // outside the projected box
         double ec, ea, eb;  // edges (a, b), (b, c), (c, a): weights of c, a, b
-        int s = edge_sign(t + 4, qu, qv, &ec);
-        if (s == 0 || edge_sign(t + 7, qu, qv, &ea) != s || edge_sign(t + 10, qu, qv, &eb) != s) continue;
+        int s = edge_sign(t + 4, t + 6, qu, qv, &ec);
+        if (s == 0 || edge_sign(t + 6, t + 8, qu, qv, &ea) != s || edge_sign(t + 8, t + 4, qu, qv, &eb) != s) continue;
         // crossing beyond q along +axis: the barycentric mean of the corners' depths vs qw
-        double depth = ea * (t[13] - qw) + eb * (t[14] - qw) + ec * (t[15] - qw);
+        double depth = ea * (t[10] - qw) + eb * (t[11] - qw) + ec * (t[12] - qw);
         if (depth * s > 0) w += s;
       }
     }

@@ -7,12 +7,14 @@
 // into a uniform grid, so a query tests only the triangles over its cell.
 //
 // Robustness: a triangle counts when q's projection lies strictly on one side of all three of
-// its projected edges. The edge predicate is computed from the same two products for both
-// triangles that share an edge (so it has the opposite sign in each, exactly, in floating
-// point), and an exact zero is resolved by simulation of simplicity (q moved by (d, d^2),
-// d -> 0+). A ray through an edge or a vertex therefore counts exactly once; triangles parallel
-// to the ray never count. The result is the winding number of every query farther from the
-// surface than the rounding of the crossing's position along the ray.
+// its projected edges. The edge predicate (a - q) x (b - q) is computed from the same two
+// products for both triangles that share an edge (so it has the opposite sign in each, exactly,
+// in floating point) and is exactly 0 when q's projection is a corner's; a zero is resolved by
+// simulation of simplicity (q moved by (d, d^2), d -> 0+), the same for every triangle. A ray
+// through an edge or a vertex therefore counts exactly once; triangles parallel to the ray never
+// count. The result is the winding number of every query farther from the surface than the
+// rounding of the crossing's position along the ray, and off the rounding band (~1e-16 of the
+// coordinates) of an edge's projection near a corner's.
 #pragma once
 
 #include <cstdint>

@@ -1,0 +1,144 @@
+"""The compiled kernels of pair synthesis (pair_kernels/) against their definitions."""
+
+from __future__ import annotations
+
+import igl
+import numpy as np
+import pytest
+import trimesh
+
+from datagen import _pair_kernels as K
+from datagen.geometry import outer
+from datagen.geometry.correspond import MeshQuery
+from datagen.geometry.sampling import area_cdf, sample_surface
+from datagen.geometry.transforms import kabsch
+
+
+def _closed_parts(seed: int) -> trimesh.Trimesh:
+    """Overlapping closed parts: boxes (faces parallel to the axes: edges along every ray axis)
+    and spheres, randomly rotated and placed."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for i in range(6):
+        m = trimesh.creation.box(rng.uniform(0.3, 1.0, 3)) if i % 2 else trimesh.creation.icosphere(2, rng.uniform(0.2, 0.6))
+        if i > 1:
+            m.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
+        m.apply_translation(rng.uniform(-0.5, 0.5, 3))
+        parts.append(m)
+    return trimesh.util.concatenate(parts)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_crossings_are_the_exact_winding_number(seed):
+    m = _closed_parts(seed)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+    rng = np.random.default_rng(seed + 10)
+    q = rng.uniform(v.min(0) - 0.1, v.max(0) + 0.1, (3000, 3))
+    # queries whose ray runs exactly through vertices and along edges (ties for every axis)
+    ties = v[rng.choice(len(v), 600)] + rng.choice([-1, 1], (600, 1)) * np.eye(3)[rng.integers(0, 3, 600)] * 0.05
+    q = np.concatenate([q, ties])
+    q = q[np.sqrt(igl.point_mesh_squared_distance(q, v, f)[0]) > 1e-9]  # off the surface (a box's own edges)
+    w = K.CrossingGrid(v, f).winding(q)
+    exact = igl.winding_number(v, f, q)
+    assert np.array_equal(w, np.rint(exact).astype(np.int32))
+    assert np.abs(exact - np.rint(exact)).max() < 1e-6  # closed parts: integers off the surface
+
+
+def test_crossings_of_an_empty_mesh_and_far_queries_are_zero():
+    g = K.CrossingGrid(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+    assert not g.winding(np.ones((4, 3))).any()
+    box = trimesh.creation.box()
+    g = K.CrossingGrid(np.asarray(box.vertices), np.asarray(box.faces, np.int64))
+    assert list(g.winding(np.array([[9.0, 0, 0], [0, 0, 0], [0, 9.0, 0]]))) == [0, 1, 0]
+
+
+def test_closed_parts_weld_seams_and_open_what_is_open():
+    box = trimesh.creation.box()
+    v, f = np.asarray(box.vertices), np.asarray(box.faces)
+    # split the box's vertices along a seam: the first two faces get their own copies
+    dup = np.unique(f[:2])
+    v2 = np.concatenate([v, v[dup]])
+    f2 = f.copy()
+    f2[:2] = len(v) + np.searchsorted(dup, f[:2])
+    sheet = trimesh.creation.box()
+    sheet.apply_translation([3.0, 0, 0])
+    sheet.update_faces(np.arange(len(sheet.faces)) > 1)  # two faces removed: open
+    m_v = np.concatenate([v2, sheet.vertices])
+    m_f = np.concatenate([f2, sheet.faces + len(v2)])
+    parts = outer.ClosedParts(m_v, m_f)
+    assert list(parts.closed) == list(range(12)) and list(parts.open) == list(range(12, 22))
+    closed, open_ = parts.split(m_v)
+    assert len(closed) == 12 and len(open_) == 10
+    moved = m_v.copy()
+    moved[len(v):len(v2)] += 1e-3  # the seam skinned apart: the box is open in this pose
+    closed, open_ = parts.split(moved)
+    assert len(closed) == 0 and len(open_) == 22
+    # the outer test matches libigl's on both (inside the box, near the open sheet)
+    q = np.random.default_rng(0).uniform(-1, 4, (2000, 3))
+    n = np.zeros_like(q)
+    for verts in (m_v, moved):
+        ours = outer.OuterTest(verts, m_f, eps=0.0, parts=parts)(q, n)
+        ref = outer.outer_mask(verts, m_f, q, n, eps=0.0, exact=True)
+        assert (ours != ref).mean() < 0.005  # the open sheet: libigl's fast approximation near its surface
+
+
+def test_closest_points_lowest_face_on_ties_and_refit_equals_build():
+    fan = trimesh.creation.icosphere(1)
+    v, f = np.asarray(fan.vertices), np.asarray(fan.faces, np.int64)
+    q = v * 1.5  # above every vertex: equally close to each face around it
+    query = MeshQuery(v, f)
+    _, face, _, dist = query.closest(q)
+    for i in range(len(q)):
+        around = np.flatnonzero((f == i).any(axis=1))
+        assert face[i] == around.min(), i
+    assert np.allclose(dist, 0.5)
+    rng = np.random.default_rng(1)
+    posed = v * rng.uniform(0.8, 1.2, 3) + rng.normal(size=v.shape) * 0.01
+    queries = rng.normal(size=(500, 3))
+    a = MeshQuery(v, f).refit(posed).closest(queries)
+    b = MeshQuery(posed, f).closest(queries)
+    for x, y in zip(a, b):
+        assert np.array_equal(x, y)
+
+
+def test_draws_are_the_inverse_cdf_of_the_numpy_formulation():
+    m = trimesh.creation.icosphere(3)
+    v, f = np.asarray(m.vertices) * np.random.default_rng(2).uniform(0.2, 2.0, 3), np.asarray(m.faces)
+    face = sample_surface(v, f, 20000, np.random.default_rng(5))[2]
+    _, _, cum = area_cdf(v, f)
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    assert np.array_equal(cum, np.cumsum(area))
+    r = np.random.default_rng(5).random(20000)
+    assert np.array_equal(face, np.minimum(np.searchsorted(cum, r * cum[-1], side="right"), len(f) - 1))
+
+
+def test_triangle_rotations_are_the_kabsch_rotations():
+    rng = np.random.default_rng(3)
+    src = rng.normal(size=(400, 3, 3))
+    rot = np.stack([trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3] for _ in range(400)])
+    tgt = np.einsum("mij,mkj->mki", rot, src) + rng.normal(size=(400, 1, 3)) + rng.normal(size=src.shape) * 0.05
+    src[:5, 2] = src[:5, 0] + 1e-9 * rng.normal(size=(5, 3))  # nearly degenerate
+
+    def frame(tri):
+        c = tri - tri.mean(axis=1, keepdims=True)
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.concatenate([c, (n / np.where(length == 0, 1, length) * np.sqrt(length))[:, None]], axis=1)
+
+    ours = K.triangle_rotations(src, tgt)
+    ref = kabsch(frame(src), frame(tgt))
+    assert np.allclose(np.einsum("mij,mkj->mik", ours, ours), np.eye(3), atol=1e-12)
+    assert np.abs(ours - ref)[5:].max() < 1e-9
+
+
+def test_transforms_and_bounds_are_affine_maps():
+    rng = np.random.default_rng(4)
+    m, p, idx = rng.normal(size=(5, 4, 4)), rng.normal(size=(100, 3)), rng.integers(0, 5, 100)
+    ref = np.einsum("nij,nj->ni", m[idx, :3, :3], p) + m[idx, :3, 3]
+    assert np.abs(K.transform(m, p, idx) - ref).max() < 1e-14
+    assert K.transform(m[:1], p, float32=True).dtype == np.float32
+    lo, hi = K.transformed_bounds(m[0], p)
+    one = p @ m[0, :3, :3].T + m[0, :3, 3]
+    assert np.abs(lo - one.min(0)).max() < 1e-14 and np.abs(hi - one.max(0)).max() < 1e-14
+    with pytest.raises(ValueError, match="idx"):
+        K.transform(m, p, np.full(100, 7))
