@@ -34,6 +34,16 @@ struct Float64Euclidean {
   static double lower(double box2) { return std::sqrt(box2) * (1.0 - 1e-12); }
 };
 
+// the 10 low bits of x spread to every third bit (bit b -> bit 3b)
+inline std::uint32_t spread3(std::uint32_t x) {
+  x &= 0x3ffu;
+  x = (x | (x << 16)) & 0x30000ffu;
+  x = (x | (x << 8)) & 0x300f00fu;
+  x = (x | (x << 4)) & 0x30c30c3u;
+  x = (x | (x << 2)) & 0x9249249u;
+  return x;
+}
+
 template <class T>
 inline double box_sq(const T* q, const T* lo, const T* hi) {
   double s = 0.0;
@@ -84,7 +94,7 @@ struct KdTree {
       for (int c = 0; c < 3; ++c) {
         double span = hi[c] - lo[c];
         std::uint32_t cell = span > 0 ? static_cast<std::uint32_t>(std::min(1023.0, (points[3 * i + c] - lo[c]) / span * 1024.0)) : 0;
-        for (int b = 0; b < 10; ++b) key |= ((cell >> b) & 1u) << (3 * b + (2 - c));  // x the most significant
+        key |= spread3(cell) << (2 - c);  // x the most significant
       }
       code[i] = key, index[i] = i;
     }

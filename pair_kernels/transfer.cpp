@@ -58,6 +58,40 @@ void top_eigenvector(double a[4][4], double out[4]) {
   for (int k = 0; k < 4; ++k) out[k] = v[k][best];
 }
 
+inline double det3(const double m[3][3]) {
+  return m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0]) +
+         m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+}
+
+// The rotation factor of the polar decomposition of x (det x > 0), by Higham's scaled Newton
+// iteration x <- (g x + x^-T / g) / 2; false when it does not settle (then Horn's eigenvector).
+bool polar_rotation(double x[3][3]) {
+  for (int it = 0; it < 40; ++it) {
+    double d = det3(x);
+    if (!(d > 0.0)) return false;
+    double cof[3][3];  // cofactors: x^-T = cof / det
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) {
+        int r1 = (r + 1) % 3, r2 = (r + 2) % 3, c1 = (c + 1) % 3, c2 = (c + 2) % 3;
+        cof[r][c] = x[r1][c1] * x[r2][c2] - x[r1][c2] * x[r2][c1];
+      }
+    double nx = 0.0, ni = 0.0;
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) nx += x[r][c] * x[r][c], ni += cof[r][c] * cof[r][c];
+    ni /= d * d;
+    double g = it < 6 ? std::sqrt(std::sqrt(ni / nx)) : 1.0;  // scaling while far, then plain Newton
+    double change = 0.0;
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) {
+        double v = 0.5 * (g * x[r][c] + cof[r][c] / (g * d));
+        change += (v - x[r][c]) * (v - x[r][c]);
+        x[r][c] = v;
+      }
+    if (it >= 6 && change <= 1e-30) return true;
+  }
+  return false;
+}
+
 }  // namespace
 
 void triangle_rotations(const double* src, const double* tgt, std::int64_t m, double* out) {
@@ -69,6 +103,17 @@ void triangle_rotations(const double* src, const double* tgt, std::int64_t m, do
     for (int k = 0; k < 4; ++k)
       for (int r = 0; r < 3; ++r)
         for (int c = 0; c < 3; ++c) s[r][c] += a[k][r] * b[k][c];
+    // R = V U^T for s = U S V^T: the rotation factor of s^T when det s > 0 (no reflection to
+    // correct); the iteration is cheap, Horn's 4x4 eigenvector handles the rest
+    double x[3][3], scale = 0.0;
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) x[r][c] = s[c][r], scale = std::max(scale, std::fabs(s[c][r]));
+    double* r = out + 9 * i;
+    if (scale > 0.0 && det3(x) > 1e-9 * scale * scale * scale && polar_rotation(x)) {
+      for (int row = 0; row < 3; ++row)
+        for (int c = 0; c < 3; ++c) r[3 * row + c] = x[row][c];
+      continue;
+    }
     double n[4][4] = {
         {s[0][0] + s[1][1] + s[2][2], s[1][2] - s[2][1], s[2][0] - s[0][2], s[0][1] - s[1][0]},
         {s[1][2] - s[2][1], s[0][0] - s[1][1] - s[2][2], s[0][1] + s[1][0], s[2][0] + s[0][2]},
@@ -77,11 +122,10 @@ void triangle_rotations(const double* src, const double* tgt, std::int64_t m, do
     double q[4];
     top_eigenvector(n, q);
     double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-    double w = q[0] / norm, x = q[1] / norm, y = q[2] / norm, z = q[3] / norm;
-    double* r = out + 9 * i;
-    r[0] = 1 - 2 * (y * y + z * z), r[1] = 2 * (x * y - w * z), r[2] = 2 * (x * z + w * y);
-    r[3] = 2 * (x * y + w * z), r[4] = 1 - 2 * (x * x + z * z), r[5] = 2 * (y * z - w * x);
-    r[6] = 2 * (x * z - w * y), r[7] = 2 * (y * z + w * x), r[8] = 1 - 2 * (x * x + y * y);
+    double w = q[0] / norm, qx = q[1] / norm, y = q[2] / norm, z = q[3] / norm;
+    r[0] = 1 - 2 * (y * y + z * z), r[1] = 2 * (qx * y - w * z), r[2] = 2 * (qx * z + w * y);
+    r[3] = 2 * (qx * y + w * z), r[4] = 1 - 2 * (qx * qx + z * z), r[5] = 2 * (y * z - w * qx);
+    r[6] = 2 * (qx * z - w * y), r[7] = 2 * (y * z + w * qx), r[8] = 1 - 2 * (qx * qx + y * y);
   }
 }
 
