@@ -459,7 +459,8 @@ def peer_pipeline_rows(params) -> list[str]:
 def dense_level(level: int, params) -> dict:
     """One dense level in this process: Xbot's faces split in four ``level`` times; CPU seconds of
     the wrap, of the closest points of the source samples (tree refit + query), of everything but
-    the wrap per pair (N_TARGETS targets), peak RSS, and the exactness checks on that mesh."""
+    the wrap per pair (N_TARGETS targets), peak RSS (loading and subdividing included), and the
+    exactness checks on that mesh."""
     c = load_character(XBOT)
     c = pair_peer.subdivided(c, level) if level else c
     poses = retarget(read_bvh(CLIP), c, frames=list(CLIP_FRAMES))
@@ -469,6 +470,7 @@ def dense_level(level: int, params) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-pair-") as tmp:
         run_source(skinner, poses, params, Path(tmp))
         best = min((run_source(skinner, poses, params, Path(tmp)) for _ in range(2)), key=lambda r: r["total"])
+    rss = peak_rss_mb()  # the pipeline's, before the checks below
     src = best["src"]
     query = skinner.mesh_query(src.vertices)
     t_closest = min(best_cpu(lambda: query.closest(src.points)) for _ in range(3))
@@ -479,7 +481,7 @@ def dense_level(level: int, params) -> dict:
     rec = best["records"][0]
     return {"faces": len(c.faces), "wrap": best["source"]["wrap"], "wrap_faces": len(src.wrap_faces),
             "closest": t_closest, "rest": rest_per_pair(best), "write": best["write"] / best["k"],
-            "total": best["total"] / best["k"], "rss": peak_rss_mb(),
+            "total": best["total"] / best["k"], "rss": rss,
             "closest_err": float(np.abs(dist[sub] - brute).max() / diag),
             "fps_ok": bool(greedy_ok(src.points, src.anchor_idx)),
             "comp_ok": bool(np.all(np.diff(rec.completion_dist) <= 0))}
