@@ -52,6 +52,12 @@ def test_crossings_of_an_empty_mesh_and_far_queries_are_zero():
     assert list(g.winding(np.array([[9.0, 0, 0], [0, 0, 0], [0, 9.0, 0]]))) == [0, 1, 0]
 
 
+def test_closed_parts_of_no_faces_and_outer_test_without_faces():
+    parts = outer.ClosedParts(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+    assert len(parts.closed) == len(parts.open) == 0
+    assert outer.OuterTest(np.zeros((3, 3)), np.zeros((0, 3), np.int64), eps=0.1)(np.ones((2, 3)), np.ones((2, 3))).all()
+
+
 def test_closed_parts_weld_seams_and_open_what_is_open():
     box = trimesh.creation.box()
     v, f = np.asarray(box.vertices), np.asarray(box.faces)

@@ -165,6 +165,11 @@ class ClosedParts:
         self.rep = first[inverse.ravel()].astype(np.int64)  # (v,)
         wf = self.rep[f]  # (f, 3) welded faces
         m = len(f)
+        self._dup = np.flatnonzero(self.rep != np.arange(len(v)))  # welded-away vertices
+        if m == 0:
+            self.closed = self.open = self.part = np.zeros(0, np.int64)
+            self.closed_faces = np.zeros((0, 3), np.int64)
+            return
         a, b = wf.ravel(), wf[:, [1, 2, 0]].ravel()  # (3f,) directed edges a -> b, face = i // 3
         face = np.repeat(np.arange(m), 3)
         key = np.minimum(a, b) * len(v) + np.maximum(a, b)  # undirected edge id
@@ -172,21 +177,20 @@ class ClosedParts:
         key, fwd, face = key[order], (a < b)[order], face[order]
         start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # (e,) first use of each edge
         uses = np.diff(np.r_[start, len(key)])  # (e,)
-        forward = np.add.reduceat(fwd.astype(np.int64), start) if len(key) else np.zeros(0, np.int64)
+        forward = np.add.reduceat(fwd.astype(np.int64), start)
         good = (uses == 2) & (forward == 1) & (key[start] // len(v) != key[start] % len(v))
         bad_faces = face[~np.repeat(good, uses)]  # faces on a border, non-manifold or flipped edge
         # faces sharing an edge are connected (one edge of each pair of consecutive uses)
         same = np.flatnonzero(key[1:] == key[:-1])
         graph = coo_matrix((np.ones(len(same)), (face[same], face[same + 1])), shape=(m, m))
         _, comp = connected_components(graph, directed=False)
-        closed_comp = np.ones(comp.max() + 1 if m else 0, dtype=bool)
+        closed_comp = np.ones(comp.max() + 1, dtype=bool)
         closed_comp[comp[bad_faces]] = False
-        is_closed = closed_comp[comp] if m else np.zeros(0, bool)
+        is_closed = closed_comp[comp]
         self.closed = np.flatnonzero(is_closed)
         self.open = np.flatnonzero(~is_closed)
         self.closed_faces = np.ascontiguousarray(wf[self.closed])
         self.part = comp[self.closed]
-        self._dup = np.flatnonzero(self.rep != np.arange(len(v)))  # welded-away vertices
 
     def split(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The closed and open faces for ``vertices`` (v, 3) in a pose: a closed part whose welded
