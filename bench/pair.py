@@ -124,7 +124,15 @@ def pin_one_core() -> int:
 
 
 def peak_rss_mb() -> float:
-    """Peak resident set size of this process so far, MiB (Linux ru_maxrss is KiB)."""
+    """Peak resident set size of this process so far, MiB: Linux's VmHWM (of this program: unlike
+    ru_maxrss it does not keep a forking parent's peak across exec), else ru_maxrss (KiB)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
