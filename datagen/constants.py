@@ -11,11 +11,12 @@ N_COMPLETION = 512        # far anchors on the clean target
 CYLINDER_RADIUS_RATIO = 0.25   # bone cylinder radius / bone length
 EXTENT = 0.95             # source and target fit in [-EXTENT, EXTENT]^3 after normalization
 
-# --- cost model of `datagen plan` (per-stage seconds of bench/pair.py: Xbot, 49k faces, one core
-# of a 2-core x86_64 machine, Python 3.11; character loading and retargeting, once per shard, and
-# the eval ground truth are not counted) ----------------------------------------------------
-COST_SOURCE_SECONDS = 0.627   # wrap 0.491 + correspond 0.103 + fps, sample, cylinders, skin
-COST_PAIR_SECONDS = 0.104     # target skin + sample + target stage + shard write
+# --- cost model of `datagen plan` (per-stage CPU seconds of bench/pair.py: Xbot, 49k faces, one
+# core of a 2-core x86_64 machine shared with other work (load ~2.5: its wrap took 0.630 s, 0.491
+# on a quiet run), Python 3.11; character loading and retargeting, once per shard, and the eval
+# ground truth are not counted) --------------------------------------------------------------
+COST_SOURCE_SECONDS = 0.703   # wrap 0.630 + correspond 0.046 + fps 0.013 + cylinders 0.010 + skin, sample
+COST_PAIR_SECONDS = 0.057     # target skin 0.002 + outer sample 0.024 + target stage 0.016 + shard write 0.016
 COST_MACHINE = "bench/pair.py on one core of a 2-core x86_64 machine (Xbot, 49k faces)"
 
 # --- loaders --------------------------------------------------------------------------------
