@@ -198,9 +198,10 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
 
 
 def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
-    """Rotation taking each source triangle to its target triangle: the least-squares rotation
-    (Kabsch, here Horn's quaternion in ``pair_kernels/transfer.cpp``) between the centred corners
-    plus the unit normal in edge-length units. src_tri, tgt_tri : (m, 3, 3) -> (m, 3, 3)."""
+    """Rotation taking each source triangle to its target triangle: the least-squares (Kabsch)
+    rotation between the centred corners plus the unit normal in edge-length units
+    (``pair_kernels/transfer.cpp``: the polar factor, Horn's quaternion where the frames are
+    reflected or degenerate). src_tri, tgt_tri : (m, 3, 3) -> (m, 3, 3)."""
     return np.asarray(_pair_kernels.triangle_rotations(np.ascontiguousarray(src_tri, dtype=np.float64),
                                                       np.ascontiguousarray(tgt_tri, dtype=np.float64)))
 

@@ -8,8 +8,10 @@ computed exactly as the plain loop computes it and ties to the lowest index: the
 
 ``farthest_point_sampling`` compares squared float32 distances (fpsample's convention, which the
 shards have always used); ``fps_continue`` continues from seed points that are not part of the
-cloud with float64 Euclidean distances: the distance to the nearest seed first (per tree leaf,
-the seeds within the bound that the seed nearest its first point gives), then each pick updates
+cloud with float64 Euclidean distances. Its distances to the nearest seed are made exact lazily:
+every point starts at an upper bound (its distance to a seed near its tree leaf), and a leaf is
+made exact (the seeds within its largest bound are the candidates) only when it holds the
+largest value, so the regions the picks never reach skip the search; each pick then updates
 only the subtrees it can bring closer.
 """
 
