@@ -121,7 +121,7 @@ class Skinner:
 
     def mesh_query(self, vertices: np.ndarray) -> correspond.MeshQuery:
         """Closest points on the mesh posed as ``vertices`` (v, 3): the hierarchy built at the bind
-        pose on first use, refitted to each pose."""
+        pose on first use, refitted to each pose (one query object: a Skinner serves one thread)."""
         if self._query is None:
             self._query = correspond.MeshQuery(self.character.vertices, self.character.faces)
         return self._query.refit(vertices)

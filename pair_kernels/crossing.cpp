@@ -27,12 +27,13 @@ inline int edge_sign(const double* a, const double* b, double qu, double qv, dou
 constexpr int kStride = 13;
 
 constexpr std::int64_t kMaxCellsPerAxis = 4096;
+constexpr std::int64_t kMaxEntriesPerFace = 64;
 
 }  // namespace
 
 CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces,
                            std::int64_t n_faces) {
-  if (n_faces > std::numeric_limits<std::int32_t>::max() / 4) throw std::invalid_argument("too many faces");
+  if (n_faces > std::numeric_limits<std::int32_t>::max() / kMaxEntriesPerFace) throw std::invalid_argument("too many faces");
   (void)n_vertices;
   // ray axis: the one along which the triangles' projected bounding boxes, relative to the
   // projected bounding box of the mesh, overlap least (expected triangles per grid cell)
@@ -64,15 +65,27 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
     start_.assign(2, 0);
     return;
   }
-  // about two cells per triangle, square cells
+  // about two cells per triangle, square cells; coarser while the cell lists would exceed
+  // kMaxEntriesPerFace entries per triangle (large overlapping triangles)
   double su = std::max(hi[u_] - lo[u_], 1e-300), sv = std::max(hi[v_] - lo[v_], 1e-300);
   double cell = std::sqrt(su * sv / (2.0 * n_faces));
-  nu_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(su / cell) + 1, 1, kMaxCellsPerAxis));
-  nv_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(sv / cell) + 1, 1, kMaxCellsPerAxis));
-  lo_u_ = lo[u_], lo_v_ = lo[v_];
-  inv_u_ = nu_ / su, inv_v_ = nv_ / sv;
   auto cu = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_u_) * inv_u_), 0, nu_ - 1); };
   auto cv = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_v_) * inv_v_), 0, nv_ - 1); };
+  lo_u_ = lo[u_], lo_v_ = lo[v_];
+  for (;;) {
+    nu_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(su / cell) + 1, 1, kMaxCellsPerAxis));
+    nv_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(sv / cell) + 1, 1, kMaxCellsPerAxis));
+    inv_u_ = nu_ / su, inv_v_ = nv_ / sv;
+    std::int64_t entries = 0;
+    for (std::int64_t f = 0; f < n_faces; ++f) {
+      double pu[3], pv[3];
+      for (int k = 0; k < 3; ++k) pu[k] = vertices[3 * faces[3 * f + k] + u_], pv[k] = vertices[3 * faces[3 * f + k] + v_];
+      entries += std::int64_t(cu(std::max({pu[0], pu[1], pu[2]})) - cu(std::min({pu[0], pu[1], pu[2]})) + 1) *
+                 (cv(std::max({pv[0], pv[1], pv[2]})) - cv(std::min({pv[0], pv[1], pv[2]})) + 1);
+    }
+    if (entries <= kMaxEntriesPerFace * n_faces || (nu_ == 1 && nv_ == 1)) break;
+    cell *= 2.0;
+  }
   const std::size_t n_cells = static_cast<std::size_t>(nu_) * nv_;
   // cell range of each triangle's projected box; triangles stored in the order of their first
   // cell, so that a cell's triangles lie close together in memory
