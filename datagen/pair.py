@@ -35,12 +35,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import constants
+from . import _pair_kernels, constants
 from .assets.character import Character
 from .assets.motion import Pose
 from .eval import truth
 from .geometry import correspond, cylinders, fps, normalize, outer, sampling, skinning
-from .geometry.transforms import apply, kabsch
+from .geometry.transforms import apply
 from .record import PairRecord
 from .wrap import wrap_mesh
 
@@ -71,19 +71,21 @@ class PairParams:
 
 @dataclass(slots=True)
 class StageTimer:
-    """Seconds per stage, and the stage running now (so a failure can name its stage)."""
+    """Seconds per stage, and the stage running now (so a failure can name its stage); ``clock``
+    is wall time by default (``time.process_time`` for CPU seconds on a shared machine)."""
 
     seconds: dict = field(default_factory=dict)
     current: str = ""
+    clock: object = time.perf_counter
 
     @contextmanager
     def __call__(self, stage: str):
         self.current = stage
-        t0 = time.perf_counter()
+        t0 = self.clock()
         try:
             yield
         finally:
-            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + self.clock() - t0
 
 
 class Skinner:
@@ -97,6 +99,8 @@ class Skinner:
         op = skinning.LinearBlendSkinner if method == "lbs" else skinning.DualQuaternionSkinner
         self._op = op(c.vertices, c.skin_joints, c.skin_weights, c.n_joints)  # built once per mesh
         self._hidden: np.ndarray | None = None
+        self._parts: outer.ClosedParts | None = None
+        self._query: correspond.MeshQuery | None = None
 
     def globals(self, pose: Pose) -> np.ndarray:
         """(p, k, 4, 4) joint world transforms of the poses (deltas on the bind pose)."""
@@ -114,6 +118,19 @@ class Skinner:
             self._hidden = outer.bind_hidden_faces(self.character.vertices, self.character.faces)
         return self._hidden
 
+    def outer_parts(self) -> outer.ClosedParts:
+        """The character's closed parts (``outer.ClosedParts`` of the bind pose), found on first use."""
+        if self._parts is None:
+            self._parts = outer.ClosedParts(self.character.vertices, self.character.faces)
+        return self._parts
+
+    def mesh_query(self, vertices: np.ndarray) -> correspond.MeshQuery:
+        """Closest points on the mesh posed as ``vertices`` (v, 3): the hierarchy built at the bind
+        pose on first use, refitted to each pose (one query object: a Skinner serves one thread)."""
+        if self._query is None:
+            self._query = correspond.MeshQuery(self.character.vertices, self.character.faces)
+        return self._query.refit(vertices)
+
 
 @dataclass(slots=True, eq=False)
 class Source:
@@ -122,7 +139,9 @@ class Source:
     globals (k, 4, 4); vertices (v, 3) posed clean source; wrap_vertices/wrap_faces the wrap
     (the clean mesh itself when wrap is off); points, normals (n, 3) samples on the wrap;
     face_idx (n,), bary (n, 3) their closest points on the clean source; bone (n,) int32;
-    anchor_idx (a,) int32; bones (k, 6); radius (k,); proj (n, 3).
+    anchor_idx (a,) int32; bones (k, 6); radius (k,); proj (n, 3); frame (4, 4) the canonical
+    frame of the source pose and frame_box (2, 3) the bounds in it of the source's own point
+    sets (what every pair's normalization shares).
     """
 
     globals: np.ndarray
@@ -139,6 +158,8 @@ class Source:
     bones: np.ndarray
     radius: np.ndarray
     proj: np.ndarray
+    frame: np.ndarray
+    frame_box: np.ndarray
 
 
 def source_mesh(skinner: Skinner, pose: Pose, params: PairParams, timer: StageTimer | None = None):
@@ -166,8 +187,7 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
     with timer("sample"):
         pts, nrm, _, _ = sampling.sample_surface(wv, wf, params.n_points, rng)
     with timer("correspond"):
-        query = correspond.MeshQuery(verts, c.faces)
-        _, face_idx, bary, _ = query.closest(pts)
+        _, face_idx, bary, _ = skinner.mesh_query(verts).closest(pts)
         bone = correspond.dominant_joint(c.skin_joints, c.skin_weights, c.faces, face_idx, bary, c.n_joints)
     with timer("fps"):
         start = int(rng.integers(params.n_points))
@@ -176,21 +196,19 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
         bones = cylinders.bones(g, c.parents, c.bind_global)
         radius = cylinders.bone_radius(bones, params.radius_ratio)
         proj = cylinders.project_to_cylinders(pts, bones, radius, bone, g[:, :3, :3])
+        frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names)
+        box = normalize.frame_bounds(frame, [wv, verts, proj, bones.reshape(-1, 3)])
     return Source(g, verts, wv, np.asarray(wf), secs, pts, nrm, face_idx, bary, bone, anchor_idx,
-                  bones, radius, proj)
+                  bones, radius, proj, frame, box)
 
 
 def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
-    """Rotation taking each source triangle to its target triangle (Kabsch on the corners and
-    the unit normal). src_tri, tgt_tri : (m, 3, 3) -> (m, 3, 3)."""
-    def frame_points(tri):
-        c = tri - tri.mean(axis=1, keepdims=True)  # (m, 3, 3) centred corners
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        length = np.linalg.norm(n, axis=1, keepdims=True)
-        n = n / np.where(length == 0, 1.0, length) * np.sqrt(length)  # normal, edge-length units
-        return np.concatenate([c, n[:, None]], axis=1)  # (m, 4, 3)
-
-    return kabsch(frame_points(src_tri), frame_points(tgt_tri))
+    """Rotation taking each source triangle to its target triangle: the least-squares (Kabsch)
+    rotation between the centred corners plus the unit normal in edge-length units
+    (``pair_kernels/transfer.cpp``: the polar factor, Horn's quaternion where the frames are
+    reflected or degenerate). src_tri, tgt_tri : (m, 3, 3) -> (m, 3, 3)."""
+    return np.asarray(_pair_kernels.triangle_rotations(np.ascontiguousarray(src_tri, dtype=np.float64),
+                                                      np.ascontiguousarray(tgt_tri, dtype=np.float64)))
 
 
 def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng: np.random.Generator,
@@ -235,7 +253,8 @@ def sample_target(skinner: Skinner, vertices: np.ndarray, params: PairParams, rn
     if hidden is None or not hidden.any():
         pts, nrm, _, _ = sampling.sample_surface(vertices, c.faces, params.n_points, rng)
         return pts, nrm
-    return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=c.faces[~hidden])
+    return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=c.faces[~hidden],
+                              parts=skinner.outer_parts())
 
 
 def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairRecord:
@@ -243,7 +262,7 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
     c = skinner.character
 
     rigid = cylinders.bone_rigid(src.globals, g_t)  # (k, 4, 4) asset frame
-    proj_t = apply(rigid[src.bone], src.proj)  # (n, 3)
+    proj_t = _pair_kernels.transform(rigid, src.proj, src.bone.astype(np.int64))  # (n, 3)
     bones_t = cylinders.transform_bones(rigid, src.bones)  # (k, 6)
 
     # stage 9: anchors carried by the skinning through their closest source triangle
@@ -256,16 +275,19 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
     rot = _triangle_rotations(tri_s, tri_t)
     anchors_t = on_t + np.einsum("aij,aj->ai", rot, src.points[a_idx] - on_s)
 
-    # stage 2: one similarity for the pair; everything stored is in its frame
-    frame = normalize.canonical_frame(src.globals[:, :3, 3], c.joint_names)
-    n_mat = normalize.normalization(frame, [src.wrap_vertices, src.vertices, verts_t, src.proj, proj_t, anchors_t,
-                                            src.bones.reshape(-1, 3), bones_t.reshape(-1, 3)],
-                                    params.extent)
+    # stage 2: one similarity for the pair; everything stored is in its frame (the source's own
+    # point sets were bounded once, in make_source)
+    n_mat = normalize.normalization(src.frame, [verts_t, proj_t, anchors_t, bones_t.reshape(-1, 3)], params.extent,
+                                    bounds=src.frame_box)
     scale = float(np.cbrt(np.linalg.det(n_mat[:3, :3])))
-    rot_n = n_mat[:3, :3] / scale
+    rot_n = np.eye(4)
+    rot_n[:3, :3] = n_mat[:3, :3] / scale
+
+    def stored(mat, p):  # (n, 3) float32 of mat applied to p
+        return _pair_kernels.transform(mat[None], p, float32=True)
 
     def pts6(p, nrm):
-        return np.concatenate([apply(n_mat, p), nrm @ rot_n.T], axis=1).astype(np.float32)
+        return np.concatenate([stored(n_mat, p), stored(rot_n, nrm)], axis=1)
 
     source_points = pts6(src.points, src.normals)
     target_points = pts6(tpts, tnrm)
@@ -284,8 +306,8 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
         source_points=source_points,
         source_bone=src.bone.astype(np.int32),
         anchor_idx=a_idx,
-        source_proj=apply(n_mat, src.proj).astype(np.float32),
-        target_proj=apply(n_mat, proj_t).astype(np.float32),
+        source_proj=stored(n_mat, src.proj),
+        target_proj=stored(n_mat, proj_t),
         target_anchors=anchors_n.astype(np.float32),
         target_points=target_points,
         completion_anchors=target_points[comp_idx, :3].copy(),

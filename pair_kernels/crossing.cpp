@@ -1,0 +1,173 @@
+#include "crossing.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+namespace pair_kernels {
+namespace {
+
+// sign of the 2-D edge function E = (a - q) x (b - q) of edge (a, b) at q: the same two products
+// for the edge reversed, so exactly negated; exactly 0 when q is a corner (the differences
+// vanish). Ties by simulation of simplicity (q moved by (d, d^2), d -> 0+: the sign of
+// dE/dqu = av - bv, else of dE/dqv = bu - au); 0 only for a degenerate edge.
+inline int edge_sign(const double* a, const double* b, double qu, double qv, double* value) {
+  double v = (a[0] - qu) * (b[1] - qv) - (a[1] - qv) * (b[0] - qu);
+  *value = v;
+  if (v > 0) return 1;
+  if (v < 0) return -1;
+  double d1 = a[1] - b[1];
+  if (d1 != 0) return d1 > 0 ? 1 : -1;
+  double d2 = b[0] - a[0];
+  return d2 > 0 ? 1 : (d2 < 0 ? -1 : 0);
+}
+
+// per triangle: projected box (4), projected corners a, b, c (6), their depths along the ray (3)
+constexpr int kStride = 13;
+
+constexpr std::int64_t kMaxCellsPerAxis = 4096;
+constexpr std::int64_t kMaxEntriesPerFace = 64;
+
+}  // namespace
+
+CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces,
+                           std::int64_t n_faces) {
+  if (n_faces > std::numeric_limits<std::int32_t>::max() / kMaxEntriesPerFace) throw std::invalid_argument("too many faces");
+  (void)n_vertices;
+  // ray axis: the one along which the triangles' projected bounding boxes, relative to the
+  // projected bounding box of the mesh, overlap least (expected triangles per grid cell)
+  double lo[3], hi[3], proj[3] = {0, 0, 0};
+  for (int c = 0; c < 3; ++c) lo[c] = std::numeric_limits<double>::infinity(), hi[c] = -lo[c];
+  for (std::int64_t f = 0; f < n_faces; ++f) {
+    double e[3];
+    for (int c = 0; c < 3; ++c) {
+      double x = vertices[3 * faces[3 * f] + c], y = vertices[3 * faces[3 * f + 1] + c],
+             z = vertices[3 * faces[3 * f + 2] + c];
+      double l = std::min({x, y, z}), h = std::max({x, y, z});
+      lo[c] = std::min(lo[c], l), hi[c] = std::max(hi[c], h);
+      e[c] = h - l;
+    }
+    proj[0] += e[1] * e[2], proj[1] += e[2] * e[0], proj[2] += e[0] * e[1];
+  }
+  axis_ = 2;
+  if (n_faces > 0) {
+    double best = std::numeric_limits<double>::infinity();
+    for (int a = 0; a < 3; ++a) {
+      int u = (a + 1) % 3, v = (a + 2) % 3;
+      double area = std::max(hi[u] - lo[u], 1e-300) * std::max(hi[v] - lo[v], 1e-300);
+      double cost = proj[a] / area;
+      if (cost < best) best = cost, axis_ = a;
+    }
+  }
+  u_ = (axis_ + 1) % 3, v_ = (axis_ + 2) % 3;
+  if (n_faces == 0) {
+    start_.assign(2, 0);
+    return;
+  }
+  // about two cells per triangle, square cells; coarser while the cell lists would exceed
+  // kMaxEntriesPerFace entries per triangle (large overlapping triangles)
+  double su = std::max(hi[u_] - lo[u_], 1e-300), sv = std::max(hi[v_] - lo[v_], 1e-300);
+  double cell = std::sqrt(su * sv / (2.0 * n_faces));
+  auto cu = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_u_) * inv_u_), 0, nu_ - 1); };
+  auto cv = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_v_) * inv_v_), 0, nv_ - 1); };
+  lo_u_ = lo[u_], lo_v_ = lo[v_];
+  for (;;) {
+    nu_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(su / cell) + 1, 1, kMaxCellsPerAxis));
+    nv_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(sv / cell) + 1, 1, kMaxCellsPerAxis));
+    inv_u_ = nu_ / su, inv_v_ = nv_ / sv;
+    std::int64_t entries = 0;
+    for (std::int64_t f = 0; f < n_faces; ++f) {
+      double pu[3], pv[3];
+      for (int k = 0; k < 3; ++k) pu[k] = vertices[3 * faces[3 * f + k] + u_], pv[k] = vertices[3 * faces[3 * f + k] + v_];
+      entries += std::int64_t(cu(std::max({pu[0], pu[1], pu[2]})) - cu(std::min({pu[0], pu[1], pu[2]})) + 1) *
+                 (cv(std::max({pv[0], pv[1], pv[2]})) - cv(std::min({pv[0], pv[1], pv[2]})) + 1);
+    }
+    if (entries <= kMaxEntriesPerFace * n_faces || (nu_ == 1 && nv_ == 1)) break;
+    cell *= 2.0;
+  }
+  const std::size_t n_cells = static_cast<std::size_t>(nu_) * nv_;
+  // cell range of each triangle's projected box; triangles stored in the order of their first
+  // cell, so that a cell's triangles lie close together in memory
+  std::vector<std::int32_t> range(4 * n_faces);
+  std::vector<std::int32_t> count(n_cells + 1, 0), first(n_cells + 1, 0);
+  for (std::int64_t f = 0; f < n_faces; ++f) {
+    double pu[3], pv[3];
+    for (int k = 0; k < 3; ++k) {
+      const double* p = vertices + 3 * faces[3 * f + k];
+      pu[k] = p[u_], pv[k] = p[v_];
+    }
+    std::int32_t* r = &range[4 * f];
+    r[0] = cu(std::min({pu[0], pu[1], pu[2]})), r[1] = cu(std::max({pu[0], pu[1], pu[2]}));
+    r[2] = cv(std::min({pv[0], pv[1], pv[2]})), r[3] = cv(std::max({pv[0], pv[1], pv[2]}));
+    ++first[static_cast<std::size_t>(r[0]) * nv_ + r[2] + 1];
+    for (std::int32_t i = r[0]; i <= r[1]; ++i)
+      for (std::int32_t j = r[2]; j <= r[3]; ++j) ++count[static_cast<std::size_t>(i) * nv_ + j + 1];
+  }
+  for (std::size_t c = 1; c <= n_cells; ++c) count[c] += count[c - 1], first[c] += first[c - 1];
+  std::vector<std::int32_t> slot(n_faces);
+  for (std::int64_t f = 0; f < n_faces; ++f)
+    slot[f] = first[static_cast<std::size_t>(range[4 * f]) * nv_ + range[4 * f + 2]]++;
+  tri_.resize(kStride * n_faces);
+  for (std::int64_t f = 0; f < n_faces; ++f) {
+    double pu[3], pv[3], pw[3];
+    for (int k = 0; k < 3; ++k) {
+      const double* p = vertices + 3 * faces[3 * f + k];
+      pu[k] = p[u_], pv[k] = p[v_], pw[k] = p[axis_];
+    }
+    double* t = &tri_[kStride * static_cast<std::size_t>(slot[f])];
+    t[0] = std::min({pu[0], pu[1], pu[2]}), t[1] = std::max({pu[0], pu[1], pu[2]});
+    t[2] = std::min({pv[0], pv[1], pv[2]}), t[3] = std::max({pv[0], pv[1], pv[2]});
+    for (int k = 0; k < 3; ++k) t[4 + 2 * k] = pu[k], t[5 + 2 * k] = pv[k], t[10 + k] = pw[k];
+  }
+  start_ = count;
+  items_.resize(count.back());
+  for (std::int64_t f = 0; f < n_faces; ++f)
+    for (std::int32_t i = range[4 * f]; i <= range[4 * f + 1]; ++i)
+      for (std::int32_t j = range[4 * f + 2]; j <= range[4 * f + 3]; ++j)
+        items_[count[static_cast<std::size_t>(i) * nv_ + j]++] = slot[f];
+}
+
+void CrossingGrid::winding(const double* queries, std::int64_t n, std::int32_t* out) const {
+  // queries grouped by cell (counting sort, coordinates copied in that order), so that the cells
+  // and their triangles are read in memory order
+  const std::size_t n_cells = static_cast<std::size_t>(nu_) * nv_;
+  struct Query {
+    double u, v, w;
+    std::int64_t cell, index;
+  };
+  std::vector<std::int64_t> cell_of(n);
+  std::vector<std::int32_t> first(n_cells + 2, 0);
+  for (std::int64_t i = 0; i < n; ++i) {
+    double fu = (queries[3 * i + u_] - lo_u_) * inv_u_, fv = (queries[3 * i + v_] - lo_v_) * inv_v_;
+    std::int64_t cell = static_cast<std::int64_t>(n_cells);  // outside the grid: no triangle
+    if (!items_.empty() && fu >= 0 && fv >= 0 && fu < nu_ + 1.0 && fv < nv_ + 1.0)
+      cell = static_cast<std::int64_t>(std::min<std::int32_t>(static_cast<std::int32_t>(fu), nu_ - 1)) * nv_ +
+             std::min<std::int32_t>(static_cast<std::int32_t>(fv), nv_ - 1);
+    cell_of[i] = cell;
+    ++first[cell + 1];
+  }
+  for (std::size_t c = 1; c < first.size(); ++c) first[c] += first[c - 1];
+  std::vector<Query> sorted(n);
+  for (std::int64_t i = 0; i < n; ++i)
+    sorted[first[cell_of[i]]++] = Query{queries[3 * i + u_], queries[3 * i + v_], queries[3 * i + axis_], cell_of[i], i};
+  for (const Query& q : sorted) {
+    std::int32_t w = 0;
+    if (q.cell < static_cast<std::int64_t>(n_cells)) {
+      const double qu = q.u, qv = q.v, qw = q.w;
+      for (std::int32_t k = start_[q.cell]; k < start_[q.cell + 1]; ++k) {
+        const double* t = &tri_[kStride * static_cast<std::size_t>(items_[k])];
+        if (qu < t[0] || qu > t[1] || qv < t[2] || qv > t[3]) continue;  // outside the projected box
+        double ec, ea, eb;  // edges (a, b), (b, c), (c, a): weights of c, a, b
+        int s = edge_sign(t + 4, t + 6, qu, qv, &ec);
+        if (s == 0 || edge_sign(t + 6, t + 8, qu, qv, &ea) != s || edge_sign(t + 8, t + 4, qu, qv, &eb) != s) continue;
+        // crossing beyond q along +axis: the barycentric mean of the corners' depths vs qw
+        double depth = ea * (t[10] - qw) + eb * (t[11] - qw) + ec * (t[12] - qw);
+        if (depth * s > 0) w += s;
+      }
+    }
+    out[q.index] = w;
+  }
+}
+
+}  // namespace pair_kernels
