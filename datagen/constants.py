@@ -17,7 +17,7 @@ EXTENT = 0.95             # source and target fit in [-EXTENT, EXTENT]^3 after n
 # counted) --------------------------------------------------------------
 COST_SOURCE_SECONDS = 0.703   # wrap 0.630 + correspond 0.046 + fps 0.013 + cylinders 0.010 + skin, sample
 COST_PAIR_SECONDS = 0.057     # target skin 0.002 + outer sample 0.024 + target stage 0.016 + shard write 0.016
-COST_EVAL_SECONDS = 1.30      # ground truth per pair with [eval] on (bench/eval.py, Xbot)
+COST_EVAL_SECONDS = 0.28      # ground truth per pair with [eval] on (bench/eval.py, Xbot)
 COST_MACHINE = "bench/pair.py and bench/eval.py on one core of a 2-core x86_64 machine (Xbot, 49k faces)"
 
 # --- loaders --------------------------------------------------------------------------------

@@ -15,9 +15,10 @@ Per pair, in the pair's normalized frame (``record.py``):
   second half 0.05, ``constants.EVAL_NEAR_SIGMAS``), with ``eval_near_sdf``/``eval_near_inside``.
 
 **Signed distance**: the sign from the generalized winding number (inside iff w > 0.5,
-``geometry.outer.winding_number_decided``: the fast hierarchical value, exact where it is near
-0.5), robust on open, overlapping and self-intersecting meshes; the magnitude is the exact
-unsigned distance (libigl AABB). Not ray parity (``trimesh.contains``: wrong where parts overlap
+``geometry.outer.winding_number_decided``: exact crossing counts on closed parts, the fast
+hierarchical value of the open faces' share, recomputed exactly where it is near 0.5), robust on
+open, overlapping and self-intersecting meshes; the magnitude is the exact unsigned distance
+(``correspond.MeshQuery``). Not ray parity (``trimesh.contains``: wrong where parts overlap
 or the mesh is open) and not ``(1 - 2w) d`` (libigl's and pcu's winding modes: 3x the distance
 where two parts overlap).
 

@@ -61,25 +61,23 @@ def winding_number(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray,
 
 def winding_number_decided(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarray,
                            margin: float = constants.WINDING_EXACT_MARGIN) -> np.ndarray:
-    """Winding numbers on the exact side of 0.5: the fast approximation everywhere (queries in
-    Morton order: ~1.5x faster), recomputed exactly where it lies within ``margin`` of 0.5.
+    """Winding numbers on the exact side of 0.5: :meth:`OuterTest.winding` (exact integers from
+    the closed parts' crossing counts, libigl's fast approximation of the open faces' share at its
+    default accuracy),
+    recomputed exactly over every face where the value lies within ``margin`` of 0.5.
 
-    The fast value errs by ~5e-3 just off a character's surface (measured on Xbot), so every
+    The fast share errs by ~5e-3 just off a character's surface (measured on Xbot), so every
     ``w > 0.5`` decision equals the exact one; an ambiguous query (near an open boundary, on an
     open sheet's back) costs one exact sum over all faces.
 
     vertices : (v, 3) float, faces : (f, 3) int, queries : (q, 3) float -> (q,) float64.
     """
-    from .correspond import morton_order
-
     q = np.ascontiguousarray(queries, dtype=np.float64)
     if q.ndim != 2 or q.shape[1] != 3:
         raise ValueError(f"queries must be (q, 3), got {q.shape}")
-    w = np.zeros(len(q))
-    if len(q) == 0:
-        return w
-    order = morton_order(q)
-    w[order] = winding_number(vertices, faces, q[order])
+    if len(q) == 0 or len(faces) == 0:
+        return np.zeros(len(q))
+    w = OuterTest(vertices, faces, accuracy=2.0).winding(q)  # libigl's default accuracy: error << margin
     near = np.flatnonzero(np.abs(w - 0.5) < margin)
     if len(near):
         w[near] = winding_number(vertices, faces, q[near], exact=True)
