@@ -101,6 +101,7 @@ class Skinner:
         self._hidden: np.ndarray | None = None
         self._parts: outer.ClosedParts | None = None
         self._query: correspond.MeshQuery | None = None
+        self._frame_joints: tuple | None = None
 
     def globals(self, pose: Pose) -> np.ndarray:
         """(p, k, 4, 4) joint world transforms of the poses (deltas on the bind pose)."""
@@ -123,6 +124,19 @@ class Skinner:
         if self._parts is None:
             self._parts = outer.ClosedParts(self.character.vertices, self.character.faces)
         return self._parts
+
+    def frame_joints(self) -> tuple[int | None, int | None, int | None]:
+        """(hips, left thigh, right thigh) joint indices of the canonical frame, found once: the
+        humanoid labels retargeting uses (``retarget.humanoid_labels``: names, else the skeleton's
+        shape), None where they place none (``normalize.canonical_frame`` then looks by name)."""
+        if self._frame_joints is None:
+            from .assets.retarget import character_rests, humanoid_labels
+
+            c = self.character
+            canonical = humanoid_labels(list(c.joint_names), character_rests(c)).canonical
+            self._frame_joints = tuple(canonical.index(x) if x in canonical else None
+                                       for x in ("hips", "l_thigh", "r_thigh"))
+        return self._frame_joints
 
     def mesh_query(self, vertices: np.ndarray) -> correspond.MeshQuery:
         """Closest points on the mesh posed as ``vertices`` (v, 3): the hierarchy built at the bind
@@ -196,7 +210,7 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
         bones = cylinders.bones(g, c.parents, c.bind_global)
         radius = cylinders.bone_radius(bones, params.radius_ratio)
         proj = cylinders.project_to_cylinders(pts, bones, radius, bone, g[:, :3, :3])
-        frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names)
+        frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names, *skinner.frame_joints())
         box = normalize.frame_bounds(frame, [wv, verts, proj, bones.reshape(-1, 3)])
     return Source(g, verts, wv, np.asarray(wf), secs, pts, nrm, face_idx, bary, bone, anchor_idx,
                   bones, radius, proj, frame, box)

@@ -193,3 +193,23 @@ def test_real_character_invariants():
     assert np.allclose(apply(r[rec.source_bone], rec.source_proj.astype(np.float64)), rec.target_proj, atol=1e-5)
     # canonical frame: the hips frame puts the character upright (+Y) and facing +Z
     assert np.abs(rec.source_points[:, 1]).max() > np.abs(rec.source_points[:, 0]).max()
+
+
+@pytest.mark.parametrize("name", ["CesiumMan.glb", "bitmoji.glb"])
+def test_hips_frame_from_humanoid_labels_when_names_say_nothing(name):
+    """Joint names of no known convention (COLLADA-style, Maya): the canonical frame still puts
+    the hips at the origin and the character's up on +Y (the labels retargeting finds)."""
+    from datagen.assets.loader import load_character
+    from datagen.geometry import normalize
+
+    c = load_character(realdata_file(name))
+    sk = Skinner(c, "lbs")
+    hips, left, right = sk.frame_joints()
+    assert None not in (hips, left, right) and len({hips, left, right}) == 3
+    g = sk.globals(identity_pose(c.n_joints))[0]
+    frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names, hips, left, right)
+    assert np.allclose(apply(frame, g[hips, :3, 3][None]), 0, atol=1e-9)
+    up = np.zeros(3)
+    up["XYZ".index(c.up_axis.lstrip("+-").upper())] = -1.0 if c.up_axis.startswith("-") else 1.0
+    assert frame[1, :3] @ up > np.cos(np.radians(30))  # +Y of the frame is the character's up
+    assert frame[0, :3] @ (g[left, :3, 3] - g[right, :3, 3]) > 0  # +X from right to left
