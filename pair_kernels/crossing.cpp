@@ -23,8 +23,10 @@ inline int edge_sign(const double* a, const double* b, double qu, double qv, dou
   return d2 > 0 ? 1 : (d2 < 0 ? -1 : 0);
 }
 
-// per triangle: projected box (4), projected corners a, b, c (6), their depths along the ray (3)
-constexpr int kStride = 13;
+// per triangle: projected box (4), projected corners a, b, c (6), their depths along the ray (3),
+// bounds of the depth of its depth bucket and every later one, for a ray along +axis and -axis (2)
+constexpr int kStride = 15;
+constexpr std::int64_t kDepthBuckets = 1024;
 
 constexpr std::int64_t kMaxCellsPerAxis = 4096;
 constexpr std::int64_t kMaxEntriesPerFace = 64;
@@ -35,16 +37,19 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
                            std::int64_t n_faces) {
   if (n_faces > std::numeric_limits<std::int32_t>::max() / kMaxEntriesPerFace) throw std::invalid_argument("too many faces");
   (void)n_vertices;
-  // ray axis: the one along which the triangles' projected bounding boxes, relative to the
-  // projected bounding box of the mesh, overlap least (expected triangles per grid cell)
+  // per face its bounding box (lo x y z, hi x y z); the ray axis: the one along which the
+  // triangles' projected boxes, relative to the mesh's projected box, overlap least (expected
+  // triangles per grid cell)
+  std::vector<double> box(6 * n_faces);
   double lo[3], hi[3], proj[3] = {0, 0, 0};
   for (int c = 0; c < 3; ++c) lo[c] = std::numeric_limits<double>::infinity(), hi[c] = -lo[c];
   for (std::int64_t f = 0; f < n_faces; ++f) {
+    const double *a = vertices + 3 * faces[3 * f], *b = vertices + 3 * faces[3 * f + 1], *c3 = vertices + 3 * faces[3 * f + 2];
+    double* bx = &box[6 * f];
     double e[3];
     for (int c = 0; c < 3; ++c) {
-      double x = vertices[3 * faces[3 * f] + c], y = vertices[3 * faces[3 * f + 1] + c],
-             z = vertices[3 * faces[3 * f + 2] + c];
-      double l = std::min({x, y, z}), h = std::max({x, y, z});
+      double l = std::min({a[c], b[c], c3[c]}), h = std::max({a[c], b[c], c3[c]});
+      bx[c] = l, bx[3 + c] = h;
       lo[c] = std::min(lo[c], l), hi[c] = std::max(hi[c], h);
       e[c] = h - l;
     }
@@ -65,46 +70,48 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
     start_.assign(2, 0);
     return;
   }
-  // about two cells per triangle, square cells; coarser while the cell lists would exceed
+  // about one cell per two triangles, square cells; coarser while the cell lists would exceed
   // kMaxEntriesPerFace entries per triangle (large overlapping triangles)
   double su = std::max(hi[u_] - lo[u_], 1e-300), sv = std::max(hi[v_] - lo[v_], 1e-300);
-  double cell = std::sqrt(su * sv / (2.0 * n_faces));
+  double cell = std::sqrt(su * sv / (0.5 * n_faces));
   auto cu = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_u_) * inv_u_), 0, nu_ - 1); };
   auto cv = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_v_) * inv_v_), 0, nv_ - 1); };
   lo_u_ = lo[u_], lo_v_ = lo[v_];
+  // cell range of each triangle's projected box
+  std::vector<std::int32_t> range(4 * n_faces);
   for (;;) {
     nu_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(su / cell) + 1, 1, kMaxCellsPerAxis));
     nv_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(sv / cell) + 1, 1, kMaxCellsPerAxis));
     inv_u_ = nu_ / su, inv_v_ = nv_ / sv;
     std::int64_t entries = 0;
     for (std::int64_t f = 0; f < n_faces; ++f) {
-      double pu[3], pv[3];
-      for (int k = 0; k < 3; ++k) pu[k] = vertices[3 * faces[3 * f + k] + u_], pv[k] = vertices[3 * faces[3 * f + k] + v_];
-      entries += std::int64_t(cu(std::max({pu[0], pu[1], pu[2]})) - cu(std::min({pu[0], pu[1], pu[2]})) + 1) *
-                 (cv(std::max({pv[0], pv[1], pv[2]})) - cv(std::min({pv[0], pv[1], pv[2]})) + 1);
+      const double* bx = &box[6 * f];
+      std::int32_t* r = &range[4 * f];
+      r[0] = cu(bx[u_]), r[1] = cu(bx[3 + u_]), r[2] = cv(bx[v_]), r[3] = cv(bx[3 + v_]);
+      entries += std::int64_t(r[1] - r[0] + 1) * (r[3] - r[2] + 1);
     }
     if (entries <= kMaxEntriesPerFace * n_faces || (nu_ == 1 && nv_ == 1)) break;
     cell *= 2.0;
   }
   const std::size_t n_cells = static_cast<std::size_t>(nu_) * nv_;
-  // cell range of each triangle's projected box; triangles stored in the order of their first
-  // cell, so that a cell's triangles lie close together in memory
-  std::vector<std::int32_t> range(4 * n_faces);
+  // triangles stored in the order of their first cell, so that a cell's triangles lie close
+  // together in memory; per cell its depth range along the ray axis
   std::vector<std::int32_t> count(n_cells + 1, 0), first(n_cells + 1, 0);
+  std::vector<double> cell_lo(n_cells, std::numeric_limits<double>::infinity()), cell_hi(n_cells, -std::numeric_limits<double>::infinity());
   for (std::int64_t f = 0; f < n_faces; ++f) {
-    double pu[3], pv[3];
-    for (int k = 0; k < 3; ++k) {
-      const double* p = vertices + 3 * faces[3 * f + k];
-      pu[k] = p[u_], pv[k] = p[v_];
-    }
-    std::int32_t* r = &range[4 * f];
-    r[0] = cu(std::min({pu[0], pu[1], pu[2]})), r[1] = cu(std::max({pu[0], pu[1], pu[2]}));
-    r[2] = cv(std::min({pv[0], pv[1], pv[2]})), r[3] = cv(std::max({pv[0], pv[1], pv[2]}));
+    const std::int32_t* r = &range[4 * f];
+    const double wl = box[6 * f + axis_], wh = box[6 * f + 3 + axis_];
     ++first[static_cast<std::size_t>(r[0]) * nv_ + r[2] + 1];
     for (std::int32_t i = r[0]; i <= r[1]; ++i)
-      for (std::int32_t j = r[2]; j <= r[3]; ++j) ++count[static_cast<std::size_t>(i) * nv_ + j + 1];
+      for (std::int32_t j = r[2]; j <= r[3]; ++j) {
+        const std::size_t c = static_cast<std::size_t>(i) * nv_ + j;
+        ++count[c + 1];
+        cell_lo[c] = std::min(cell_lo[c], wl), cell_hi[c] = std::max(cell_hi[c], wh);
+      }
   }
   for (std::size_t c = 1; c <= n_cells; ++c) count[c] += count[c - 1], first[c] += first[c - 1];
+  mid_.resize(n_cells);
+  for (std::size_t c = 0; c < n_cells; ++c) mid_[c] = count[c + 1] > count[c] ? 0.5 * (cell_lo[c] + cell_hi[c]) : 0.0;
   std::vector<std::int32_t> slot(n_faces);
   for (std::int64_t f = 0; f < n_faces; ++f)
     slot[f] = first[static_cast<std::size_t>(range[4 * f]) * nv_ + range[4 * f + 2]]++;
@@ -115,17 +122,44 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
       const double* p = vertices + 3 * faces[3 * f + k];
       pu[k] = p[u_], pv[k] = p[v_], pw[k] = p[axis_];
     }
+    const double* bx = &box[6 * f];
     double* t = &tri_[kStride * static_cast<std::size_t>(slot[f])];
-    t[0] = std::min({pu[0], pu[1], pu[2]}), t[1] = std::max({pu[0], pu[1], pu[2]});
-    t[2] = std::min({pv[0], pv[1], pv[2]}), t[3] = std::max({pv[0], pv[1], pv[2]});
+    t[0] = bx[u_], t[1] = bx[3 + u_], t[2] = bx[v_], t[3] = bx[3 + v_];
     for (int k = 0; k < 3; ++k) t[4 + 2 * k] = pu[k], t[5 + 2 * k] = pv[k], t[10 + k] = pw[k];
   }
+  // each cell lists its triangles twice, for a ray along +axis by decreasing farthest depth and
+  // for a ray along -axis by increasing nearest depth (counting sorts on kDepthBuckets buckets):
+  // a query stops at the first triangle whose bucket, and every later one, lies wholly behind
+  // it; t[13] and t[14] hold those bounds
+  const std::int32_t n_buckets = static_cast<std::int32_t>(std::clamp<std::int64_t>(n_faces, 1, kDepthBuckets));
+  const double w_lo = lo[axis_], w_scale = hi[axis_] > lo[axis_] ? n_buckets / (hi[axis_] - lo[axis_]) : 0.0;
+  std::vector<std::int32_t> bucket(n_faces), bucket_first(n_buckets + 1), order(n_faces);
+  std::vector<double> reach(n_buckets);
   start_ = count;
-  items_.resize(count.back());
-  for (std::int64_t f = 0; f < n_faces; ++f)
-    for (std::int32_t i = range[4 * f]; i <= range[4 * f + 1]; ++i)
-      for (std::int32_t j = range[4 * f + 2]; j <= range[4 * f + 3]; ++j)
-        items_[count[static_cast<std::size_t>(i) * nv_ + j]++] = slot[f];
+  for (int dir = 0; dir < 2; ++dir) {  // 0: +axis, farthest first; 1: -axis, nearest first
+    const double sign = dir == 0 ? 1.0 : -1.0;
+    std::fill(bucket_first.begin(), bucket_first.end(), 0);
+    std::fill(reach.begin(), reach.end(), -std::numeric_limits<double>::infinity());
+    for (std::int64_t f = 0; f < n_faces; ++f) {
+      const double w = box[6 * f + (dir == 0 ? 3 : 0) + axis_];
+      std::int32_t b = std::clamp<std::int32_t>(static_cast<std::int32_t>((w - w_lo) * w_scale), 0, n_buckets - 1);
+      if (dir == 0) b = n_buckets - 1 - b;
+      bucket[f] = b, reach[b] = std::max(reach[b], sign * w);
+      ++bucket_first[b + 1];
+    }
+    for (std::int32_t b = n_buckets - 1; b > 0; --b) reach[b - 1] = std::max(reach[b - 1], reach[b]);  // and every later bucket
+    for (std::int32_t b = 0; b < n_buckets; ++b) bucket_first[b + 1] += bucket_first[b];
+    for (std::int64_t f = 0; f < n_faces; ++f) order[bucket_first[bucket[f]]++] = static_cast<std::int32_t>(f);
+    for (std::int64_t f = 0; f < n_faces; ++f) tri_[kStride * static_cast<std::size_t>(slot[f]) + 13 + dir] = sign * reach[bucket[f]];
+    std::vector<std::int32_t>& items = dir == 0 ? items_ : items_back_;
+    items.resize(count.back());
+    std::vector<std::int32_t> next(start_.begin(), start_.end() - 1);
+    for (std::int32_t f : order) {
+      const std::int32_t* r = &range[4 * f];
+      for (std::int32_t i = r[0]; i <= r[1]; ++i)
+        for (std::int32_t j = r[2]; j <= r[3]; ++j) items[next[static_cast<std::size_t>(i) * nv_ + j]++] = slot[f];
+    }
+  }
 }
 
 void CrossingGrid::winding(const double* queries, std::int64_t n, std::int32_t* out) const {
@@ -155,15 +189,20 @@ void CrossingGrid::winding(const double* queries, std::int64_t n, std::int32_t* 
     std::int32_t w = 0;
     if (q.cell < static_cast<std::int64_t>(n_cells)) {
       const double qu = q.u, qv = q.v, qw = q.w;
+      // the ray along +axis or -axis, whichever crosses less of the cell's depth range; for a
+      // closed surface both count the same crossings (those on the whole line sum to 0)
+      const bool forward = qw >= mid_[q.cell];
+      const std::int32_t* items = forward ? items_.data() : items_back_.data();
       for (std::int32_t k = start_[q.cell]; k < start_[q.cell + 1]; ++k) {
-        const double* t = &tri_[kStride * static_cast<std::size_t>(items_[k])];
+        const double* t = &tri_[kStride * static_cast<std::size_t>(items[k])];
+        if (forward ? t[13] <= qw : t[14] >= qw) break;  // this and every later triangle lie behind q along the ray
         if (qu < t[0] || qu > t[1] || qv < t[2] || qv > t[3]) continue;  // outside the projected box
         double ec, ea, eb;  // edges (a, b), (b, c), (c, a): weights of c, a, b
         int s = edge_sign(t + 4, t + 6, qu, qv, &ec);
         if (s == 0 || edge_sign(t + 6, t + 8, qu, qv, &ea) != s || edge_sign(t + 8, t + 4, qu, qv, &eb) != s) continue;
-        // crossing beyond q along +axis: the barycentric mean of the corners' depths vs qw
+        // crossing on the ray: the barycentric mean of the corners' depths vs qw
         double depth = ea * (t[10] - qw) + eb * (t[11] - qw) + ec * (t[12] - qw);
-        if (depth * s > 0) w += s;
+        if (forward ? depth * s > 0 : depth * s < 0) w += forward ? s : -s;
       }
     }
     out[q.index] = w;

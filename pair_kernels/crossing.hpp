@@ -2,9 +2,12 @@
 //
 // For a closed oriented surface the winding number at a point q off the surface is the signed
 // number of crossings of any ray from q (Jordan-Brouwer): +1 where the surface is left along its
-// outward normal, -1 where it is entered. The ray here runs along +axis, the axis chosen so that
-// the triangles' projections overlap least; the projections onto the other two axes are binned
-// into a uniform grid, so a query tests only the triangles over its cell.
+// outward normal, -1 where it is entered. The rays here run along +axis or -axis, the axis chosen
+// so that the triangles' projections overlap least; the projections onto the other two axes are
+// binned into a uniform grid, so a query tests only the triangles over its cell. A cell lists its
+// triangles by depth along the axis, once for each direction, and a query takes the direction
+// that crosses less of the cell's depth range and stops at the first triangle of a depth bucket
+// lying wholly behind it.
 //
 // Robustness: a triangle counts when q's projection lies strictly on one side of all three of
 // its projected edges. The edge predicate (a - q) x (b - q) is computed from the same two
@@ -14,7 +17,9 @@
 // through an edge or a vertex therefore counts exactly once; triangles parallel to the ray never
 // count. The result is the winding number of every query farther from the surface than the
 // rounding of the crossing's position along the ray, and off the rounding band (~1e-16 of the
-// coordinates) of an edge's projection near a corner's.
+// coordinates) of an edge's projection near a corner's. Both directions give that number: the
+// signed crossings of the whole line through q sum to 0 exactly (the edge decisions are shared),
+// so they differ only for a query within the rounding of a crossing's position.
 #pragma once
 
 #include <cstdint>
@@ -41,7 +46,9 @@ class CrossingGrid {
   double lo_u_ = 0, lo_v_ = 0, inv_u_ = 0, inv_v_ = 0;
   std::vector<double> tri_;            // per triangle (cell order): projected box, edge functions, depths
   std::vector<std::int32_t> start_;    // CSR over cells
-  std::vector<std::int32_t> items_;    // triangle ids
+  std::vector<std::int32_t> items_;    // triangle ids, farthest first (a ray along +axis)
+  std::vector<std::int32_t> items_back_;  // the same, nearest first (a ray along -axis)
+  std::vector<double> mid_;            // per cell the middle of its triangles' depths
 };
 
 }  // namespace pair_kernels
