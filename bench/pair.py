@@ -103,7 +103,7 @@ BRUTE_QUERIES = 64  # closest-point queries checked against every face
 SEED = 0
 
 # targets (issues 5 and 19), never loosened
-MAX_REST_S = 0.05      # everything but the wrap, per pair
+MAX_REST_S = 0.05      # everything but the wrap, per pair, the shard write included
 MIN_PAIRS_PER_S = 5.5  # including the wrap and the shard write, one core, Xbot at 4 targets
 MIN_PEER_SPEEDUP = 4.0  # pairs/s against the naive peer pipeline
 MAX_RSS_MB = 400.0     # peak RSS of a worker on Xbot
@@ -395,8 +395,9 @@ def bench_character(label, c, poses, how, params) -> tuple[list[str], list[str],
     rest = rest_per_pair(best)
     rate = k / best["total"]
     target_rows = [
-        f"| {label} | everything but the wrap, per pair | {rest:.3f} s ({rest + best['write'] / k:.3f} s with the "
-        f"shard write) | <= {MAX_REST_S} s | {verdict(rest <= MAX_REST_S)} |",
+        f"| {label} | everything but the wrap, per pair (the shard write included, as the issue counts it) | "
+        f"{rest + best['write'] / k:.3f} s ({rest:.3f} s without the write) | <= {MAX_REST_S} s | "
+        f"{verdict(rest + best['write'] / k <= MAX_REST_S)} |",
         f"| {label} | pairs/s/core incl. wrap + shard write | {rate:.2f} (wrap {s.get('wrap', 0.0):.3f} s per "
         f"source, {len(best['src'].wrap_faces)} faces; totals {', '.join(f'{x:.2f}' for x in totals)} s) | "
         f">= {MIN_PAIRS_PER_S} (Xbot) | {verdict(rate >= MIN_PAIRS_PER_S) if 'Xbot' in label else '-'} |",
