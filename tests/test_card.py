@@ -49,9 +49,9 @@ def test_failures_table_is_out_of_the_data_globs(built):
 
 
 def test_datasets_polars_duckdb_read_every_row(built, tmp_path, monkeypatch):
-    datasets = pytest.importorskip("datasets")
-    polars = pytest.importorskip("polars")
-    duckdb = pytest.importorskip("duckdb")
+    datasets = pytest.importorskip("datasets", reason="datasets is a dev extra (pip install .[dev]); skipped without it")
+    polars = pytest.importorskip("polars", reason="polars is a dev extra (pip install .[dev]); skipped without it")
+    duckdb = pytest.importorskip("duckdb", reason="duckdb is a dev extra (pip install .[dev]); skipped without it")
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
     out, index = built

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import numpy as np
@@ -137,12 +136,6 @@ def test_pose_command_errors(tmp_path, capsys):
     assert main(["pose", char, "--pose", str(tmp_path / "missing.json"), "-o", str(tmp_path / "x.npz")]) == 2
 
 
-needs_retarget = pytest.mark.skipif(
-    importlib.util.find_spec("datagen.assets.retarget") is None or importlib.util.find_spec("datagen.assets.bvh") is None,
-    reason="datagen.assets.retarget / bvh are not available yet")
-
-
-@needs_retarget
 def test_pose_command_from_motion(tmp_path, capsys):
     char, bvh = CHARACTERS / "delfem2_rig_transfer_from_bvh.glb", MOTIONS / "cmu_walk_delfem2.bvh"
     if not (char.exists() and bvh.exists()):
@@ -205,7 +198,6 @@ def test_pose_command_clip_errors_and_inline_rest_pose(tmp_path, capsys):
     assert np.abs(np.load(out)["vertices"] - c.vertices).max() <= 1e-6 * np.linalg.norm(np.ptp(c.vertices, axis=0))
 
 
-@needs_retarget
 def test_pose_command_bvh_at_a_time_interpolates_frames(tmp_path):
     char, bvh = CHARACTERS / "delfem2_rig_transfer_from_bvh.glb", MOTIONS / "cmu_walk_delfem2.bvh"
     if not (char.exists() and bvh.exists()):
