@@ -101,6 +101,7 @@ class Skinner:
         self._hidden: np.ndarray | None = None
         self._parts: outer.ClosedParts | None = None
         self._query: correspond.MeshQuery | None = None
+        self._grid = None
         self._frame_joints: tuple | None = None
 
     def globals(self, pose: Pose) -> np.ndarray:
@@ -124,6 +125,13 @@ class Skinner:
         if self._parts is None:
             self._parts = outer.ClosedParts(self.character.vertices, self.character.faces)
         return self._parts
+
+    def crossing_grid(self):
+        """The ``pair_kernels.CrossingGrid`` that this character's outer tests rebuild pose after
+        pose (its buffers reused: a Skinner serves one thread)."""
+        if self._grid is None:
+            self._grid = _pair_kernels.CrossingGrid(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+        return self._grid
 
     def frame_joints(self) -> tuple[int | None, int | None, int | None]:
         """(hips, left thigh, right thigh) joint indices of the canonical frame, found once: the
@@ -268,7 +276,7 @@ def sample_target(skinner: Skinner, vertices: np.ndarray, params: PairParams, rn
         pts, nrm, _, _ = sampling.sample_surface(vertices, c.faces, params.n_points, rng)
         return pts, nrm
     return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=c.faces[~hidden],
-                              parts=skinner.outer_parts())
+                              parts=skinner.outer_parts(), grid=skinner.crossing_grid())
 
 
 def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairRecord:

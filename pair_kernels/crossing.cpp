@@ -35,12 +35,18 @@ constexpr std::int64_t kMaxEntriesPerFace = 64;
 
 CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces,
                            std::int64_t n_faces) {
+  build(vertices, n_vertices, faces, n_faces);
+}
+
+void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces) {
   if (n_faces > std::numeric_limits<std::int32_t>::max() / kMaxEntriesPerFace) throw std::invalid_argument("too many faces");
   (void)n_vertices;
+  std::vector<double>& box = scratch_.box;
+  std::vector<std::int32_t>& range = scratch_.range;
   // per face its bounding box (lo x y z, hi x y z); the ray axis: the one along which the
   // triangles' projected boxes, relative to the mesh's projected box, overlap least (expected
   // triangles per grid cell)
-  std::vector<double> box(6 * n_faces);
+  box.resize(6 * n_faces);
   double lo[3], hi[3], proj[3] = {0, 0, 0};
   for (int c = 0; c < 3; ++c) lo[c] = std::numeric_limits<double>::infinity(), hi[c] = -lo[c];
   for (std::int64_t f = 0; f < n_faces; ++f) {
@@ -67,18 +73,20 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
   }
   u_ = (axis_ + 1) % 3, v_ = (axis_ + 2) % 3;
   if (n_faces == 0) {
+    nu_ = nv_ = 1;
     start_.assign(2, 0);
+    items_.clear(), items_back_.clear(), tri_.clear(), mid_.assign(1, 0.0);
     return;
   }
   // about one cell per two triangles, square cells; coarser while the cell lists would exceed
   // kMaxEntriesPerFace entries per triangle (large overlapping triangles)
   double su = std::max(hi[u_] - lo[u_], 1e-300), sv = std::max(hi[v_] - lo[v_], 1e-300);
-  double cell = std::sqrt(su * sv / (0.5 * n_faces));
+  double cell = std::sqrt(su * sv / (0.25 * n_faces));
   auto cu = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_u_) * inv_u_), 0, nu_ - 1); };
   auto cv = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_v_) * inv_v_), 0, nv_ - 1); };
   lo_u_ = lo[u_], lo_v_ = lo[v_];
   // cell range of each triangle's projected box
-  std::vector<std::int32_t> range(4 * n_faces);
+  range.resize(4 * n_faces);
   for (;;) {
     nu_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(su / cell) + 1, 1, kMaxCellsPerAxis));
     nv_ = static_cast<std::int32_t>(std::clamp<std::int64_t>(static_cast<std::int64_t>(sv / cell) + 1, 1, kMaxCellsPerAxis));
@@ -96,8 +104,10 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
   const std::size_t n_cells = static_cast<std::size_t>(nu_) * nv_;
   // triangles stored in the order of their first cell, so that a cell's triangles lie close
   // together in memory; per cell its depth range along the ray axis
-  std::vector<std::int32_t> count(n_cells + 1, 0), first(n_cells + 1, 0);
-  std::vector<double> cell_lo(n_cells, std::numeric_limits<double>::infinity()), cell_hi(n_cells, -std::numeric_limits<double>::infinity());
+  std::vector<std::int32_t>&count = scratch_.count, &first = scratch_.first;
+  std::vector<double>&cell_lo = scratch_.cell_lo, &cell_hi = scratch_.cell_hi;
+  count.assign(n_cells + 1, 0), first.assign(n_cells + 1, 0);
+  cell_lo.assign(n_cells, std::numeric_limits<double>::infinity()), cell_hi.assign(n_cells, -std::numeric_limits<double>::infinity());
   for (std::int64_t f = 0; f < n_faces; ++f) {
     const std::int32_t* r = &range[4 * f];
     const double wl = box[6 * f + axis_], wh = box[6 * f + 3 + axis_];
@@ -112,7 +122,8 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
   for (std::size_t c = 1; c <= n_cells; ++c) count[c] += count[c - 1], first[c] += first[c - 1];
   mid_.resize(n_cells);
   for (std::size_t c = 0; c < n_cells; ++c) mid_[c] = count[c + 1] > count[c] ? 0.5 * (cell_lo[c] + cell_hi[c]) : 0.0;
-  std::vector<std::int32_t> slot(n_faces);
+  std::vector<std::int32_t>& slot = scratch_.slot;
+  slot.resize(n_faces);
   for (std::int64_t f = 0; f < n_faces; ++f)
     slot[f] = first[static_cast<std::size_t>(range[4 * f]) * nv_ + range[4 * f + 2]]++;
   tri_.resize(kStride * n_faces);
@@ -133,8 +144,10 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
   // it; t[13] and t[14] hold those bounds
   const std::int32_t n_buckets = static_cast<std::int32_t>(std::clamp<std::int64_t>(n_faces, 1, kDepthBuckets));
   const double w_lo = lo[axis_], w_scale = hi[axis_] > lo[axis_] ? n_buckets / (hi[axis_] - lo[axis_]) : 0.0;
-  std::vector<std::int32_t> bucket(n_faces), bucket_first(n_buckets + 1), order(n_faces);
-  std::vector<double> reach(n_buckets);
+  std::vector<std::int32_t>&bucket = scratch_.bucket, &bucket_first = scratch_.bucket_first, &order = scratch_.order,
+                            &next = scratch_.next;
+  std::vector<double>& reach = scratch_.reach;
+  bucket.resize(n_faces), bucket_first.resize(n_buckets + 1), order.resize(n_faces), reach.resize(n_buckets);
   start_ = count;
   for (int dir = 0; dir < 2; ++dir) {  // 0: +axis, farthest first; 1: -axis, nearest first
     const double sign = dir == 0 ? 1.0 : -1.0;
@@ -153,7 +166,7 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
     for (std::int64_t f = 0; f < n_faces; ++f) tri_[kStride * static_cast<std::size_t>(slot[f]) + 13 + dir] = sign * reach[bucket[f]];
     std::vector<std::int32_t>& items = dir == 0 ? items_ : items_back_;
     items.resize(count.back());
-    std::vector<std::int32_t> next(start_.begin(), start_.end() - 1);
+    next.assign(start_.begin(), start_.end() - 1);
     for (std::int32_t f : order) {
       const std::int32_t* r = &range[4 * f];
       for (std::int32_t i = r[0]; i <= r[1]; ++i)

@@ -33,6 +33,10 @@ class CrossingGrid {
   // edges must use the same vertex indices so both triangles see the same coordinates)
   CrossingGrid(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces);
 
+  // the same for new vertices and faces (a mesh in another pose), reusing this grid's buffers: a
+  // dense mesh's grid is ~200 B per face, which fresh allocations would page in on every build
+  void build(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces);
+
   // winding number at each query (q*3) -> out (q)
   void winding(const double* queries, std::int64_t n, std::int32_t* out) const;
 
@@ -49,6 +53,10 @@ class CrossingGrid {
   std::vector<std::int32_t> items_;    // triangle ids, farthest first (a ray along +axis)
   std::vector<std::int32_t> items_back_;  // the same, nearest first (a ray along -axis)
   std::vector<double> mid_;            // per cell the middle of its triangles' depths
+  struct Scratch {                     // the build's working arrays, kept for the next build
+    std::vector<double> box, cell_lo, cell_hi, reach;
+    std::vector<std::int32_t> range, count, first, slot, bucket, bucket_first, order, next;
+  } scratch_;
 };
 
 }  // namespace pair_kernels

@@ -52,6 +52,26 @@ def test_crossings_of_an_empty_mesh_and_far_queries_are_zero():
     assert list(g.winding(np.array([[9.0, 0, 0], [0, 0, 0], [0, 9.0, 0]]))) == [0, 1, 0]
 
 
+def test_a_rebuilt_grid_answers_as_a_new_one():
+    """``build`` reuses the grid's buffers: after a larger mesh, an empty one and a smaller one,
+    each answer equals that of a grid made for the mesh alone."""
+    meshes = [_closed_parts(3), _closed_parts(4), trimesh.creation.box()]
+    meshes[1] = trimesh.util.concatenate([meshes[1], _closed_parts(5)])  # more faces than the first
+    g = K.CrossingGrid(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+    rng = np.random.default_rng(7)
+    for m in [meshes[1], meshes[0], None, meshes[2], meshes[1]]:
+        if m is None:
+            g.build(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+            assert not g.winding(np.ones((4, 3))).any()
+            continue
+        v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+        g.build(v, f)
+        q = rng.uniform(v.min(0) - 0.1, v.max(0) + 0.1, (2000, 3))
+        assert np.array_equal(g.winding(q), K.CrossingGrid(v, f).winding(q))
+        assert (g.cells, g.entries, g.axis) == (K.CrossingGrid(v, f).cells, K.CrossingGrid(v, f).entries,
+                                                K.CrossingGrid(v, f).axis)
+
+
 def test_closed_parts_of_no_faces_and_outer_test_without_faces():
     parts = outer.ClosedParts(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
     assert len(parts.closed) == len(parts.open) == 0

@@ -240,17 +240,23 @@ class OuterTest:
 
     vertices : (v, 3) float, faces : (f, 3) int; eps : probe offset in mesh units (default
     ``probe_eps(vertices)``); parts : the mesh's :class:`ClosedParts` (found here when None; a
-    character passes the ones of its bind pose).
+    character passes the ones of its bind pose); grid : a ``pair_kernels.CrossingGrid`` to rebuild
+    for this mesh, reusing its buffers (a character's, pose after pose; None: a new one).
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, eps: float | None = None,
-                 accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None):
+                 accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None,
+                 grid: "_pair_kernels.CrossingGrid | None" = None):
         v = np.ascontiguousarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         self.eps = probe_eps(v) if eps is None else float(eps)
         self.accuracy = float(accuracy)
         closed, open_ = (parts or ClosedParts(v, f)).split(v)
-        self._grid = _pair_kernels.CrossingGrid(v, closed)
+        if grid is None:
+            grid = _pair_kernels.CrossingGrid(v, closed)
+        else:
+            grid.build(v, closed)
+        self._grid = grid
         self._bvh = None
         if len(open_):
             import igl
@@ -275,8 +281,8 @@ class OuterTest:
 
 def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator,
                  sample_faces: np.ndarray | None = None, eps: float | None = None,
-                 accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
+                 accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None,
+                 grid: "_pair_kernels.CrossingGrid | None" = None) -> tuple[np.ndarray, np.ndarray]:
     """``n`` area-uniform samples on the outer surface of the mesh (rejection sampling).
 
     Samples are drawn area-uniformly on ``sample_faces`` (``sampling.draw_samples``) in rounds
@@ -291,7 +297,7 @@ def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random
     n : int >= 0; rng : np.random.Generator, the only randomness.
     sample_faces : (s, 3) int, the faces to draw on (default ``faces``), e.g. those not hidden
       at the bind pose.
-    eps, accuracy, parts : see :class:`OuterTest`.
+    eps, accuracy, parts, grid : see :class:`OuterTest`.
 
     Returns
     -------
@@ -305,7 +311,7 @@ def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random
     from .sampling import area_cdf, draw_samples
 
     sample_faces = faces if sample_faces is None else sample_faces
-    test = OuterTest(vertices, faces, eps, accuracy, parts)
+    test = OuterTest(vertices, faces, eps, accuracy, parts, grid)
     mesh = area_cdf(vertices, sample_faces)
     pts, nrm = [np.zeros((0, 3))], [np.zeros((0, 3))]
     drawn = kept = 0
