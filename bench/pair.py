@@ -17,7 +17,8 @@ in-place numpy continuation, pyarrow's default write) makes the same records fro
 inputs, timed alternately with ours (CPU seconds, one core). The dense case: Xbot subdivided to
 4x and 16x its faces (the same surface), each level in a fresh process (its peak RSS alone):
 wrap, closest points of the source samples, everything but the wrap per pair, and the exactness
-checks on the full-resolution mesh. Peers, on the
+checks on the full-resolution mesh; and how far the wrap moves when its input moves by a fraction
+of the offset (the floor of any "two wraps within an offset" check). Peers, on the
 pipeline's own inputs of that repetition: area sampling of the source wrap and of the posed
 target vs ``trimesh.sample.sample_surface``; exact closest points of the wrap samples on the
 posed clean source vs ``trimesh.proximity.closest_point`` (with its error rate against our
@@ -100,6 +101,8 @@ PEER_REPS = 2
 DENSE_LEVELS = (0, 1, 2)  # Xbot's faces split in four this many times: 49k, 196k, 786k
 SAMPLING_REPS = 21  # sampling takes ~10 ms: many alternating repetitions
 BRUTE_QUERIES = 64  # closest-point queries checked against every face
+STABILITY_EPS = (1e-4, 1e-2, 0.25)  # input moves of the wrap-stability rows, in offsets
+STABILITY_SAMPLES = 100_000  # area samples per wrap for their Hausdorff distance
 SEED = 0
 
 # targets (issues 5 and 19), never loosened
@@ -525,6 +528,45 @@ def dense_rows(params) -> list[str]:
     return rows
 
 
+def wrap_stability_rows(params) -> list[str]:
+    """Markdown rows: how far the wrap moves when its input moves a little. Per character, the
+    source pose's wrap against the wrap of the same mesh with every vertex moved ``eps`` offsets
+    in a random direction (alpha and offset fixed in mesh units), two-sided Hausdorff distance by
+    STABILITY_SAMPLES area samples on each wrap and exact closest points on the other; the same
+    input wrapped twice first (0: the wrap is deterministic)."""
+    from datagen.wrap import wrap_mesh
+
+    rows = []
+    rng = np.random.default_rng(SEED)
+    for label, c, poses, _ in load_inputs():
+        skinner = Skinner(c, params.skinning)
+        v = skinner.vertices(skinner.globals(one_pose(poses, 0)))[0]  # (v, 3)
+        f = np.asarray(c.faces, np.int64)
+        diag = float(np.linalg.norm(v.max(0) - v.min(0)))
+        alpha, offset = params.alpha * diag, params.offset * diag
+
+        def wrap(x):
+            w = wrap_mesh(x, f, alpha, offset, relative=False)
+            return np.asarray(w.vertices, np.float64), np.asarray(w.faces, np.int64)
+
+        def hausdorff(a, b):  # (max, 99th percentile) of both one-sided distances, in offsets
+            d = np.concatenate([MeshQuery(*b).closest(sample_surface(*a, STABILITY_SAMPLES, rng)[0])[3],
+                                MeshQuery(*a).closest(sample_surface(*b, STABILITY_SAMPLES, rng)[0])[3]])
+            return d.max() / offset, np.percentile(d, 99) / offset
+
+        w0 = wrap(v)
+        cells = []
+        for eps in (0.0, *STABILITY_EPS):
+            step = rng.normal(size=v.shape)
+            step *= eps * offset / np.linalg.norm(step, axis=1, keepdims=True)
+            w1 = wrap(v + step)
+            h, h99 = hausdorff(w0, w1)
+            cells.append(f"{h:.2f} ({h99:.2f}; {len(w1[1])} faces)")
+        rows.append(f"| {label} | {len(w0[1])} | " + " | ".join(cells) + " |")
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main(argv: list[str]) -> int:
     quick = "--quick" in argv
     cpu = pin_one_core()
@@ -544,6 +586,7 @@ def main(argv: list[str]) -> int:
     rates_md = rate_rows(params)
     pipeline_md = peer_pipeline_rows(params)
     dense_md = dense_rows(params) if XBOT.exists() and "--no-dense" not in argv else ["| (skipped) | | | | | | | |"]
+    stability_md = wrap_stability_rows(params)
     peers_md = [row for label, c, src, _ in done for row in peer_rows(label, c, src, params, quick)]
     outer_md = [outer_row(label, c, poses, params) for label, c, _, poses in done]
     real_md = realdata_rows(params) if XBOT.exists() else ["| (../shared/realdata absent) | | |"]
@@ -592,6 +635,18 @@ def main(argv: list[str]) -> int:
         "(incl. wrap, write) | vs 49k faces | peak RSS MiB | exactness |",
         "|---|---|---|---|---|---|---|---|",
         *dense_md,
+        "",
+        "How far the wrap moves when its input moves a little: the source pose's wrap against the wrap of the "
+        "same mesh with every vertex moved the given distance in a random direction (alpha and offset fixed), "
+        f"two-sided Hausdorff distance in offsets by {STABILITY_SAMPLES} samples per wrap (99th percentile; "
+        "faces of the moved input's wrap). The wrap's facets are chords of about alpha (20 offsets) between "
+        "vertices on the offset surface, and which chords the refinement picks changes with the input's last "
+        "bits: no simplified input can keep two wraps within an offset of each other, since an input moved by "
+        "1e-4 offsets does not.",
+        "",
+        "| character | wrap faces | same input | " + " | ".join(f"moved {e:g} offsets" for e in STABILITY_EPS) + " |",
+        "|---|---|---|" + "---|" * len(STABILITY_EPS),
+        *stability_md,
         "",
         "Peers on the same inputs (the best run's source wrap, posed meshes and wrap samples):",
         "",

@@ -78,7 +78,7 @@ void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const 
     items_.clear(), items_back_.clear(), tri_.clear(), mid_.assign(1, 0.0);
     return;
   }
-  // about one cell per two triangles, square cells; coarser while the cell lists would exceed
+  // about one cell per four triangles, square cells; coarser while the cell lists would exceed
   // kMaxEntriesPerFace entries per triangle (large overlapping triangles)
   double su = std::max(hi[u_] - lo[u_], 1e-300), sv = std::max(hi[v_] - lo[v_], 1e-300);
   double cell = std::sqrt(su * sv / (0.25 * n_faces));
