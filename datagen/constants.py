@@ -3,6 +3,14 @@
 # --- alpha wrap (fractions of the posed source's bounding-box diagonal) -------------------
 WRAP_ALPHA = 0.02
 WRAP_OFFSET = 0.001
+# Dense meshes: the wrap's input is the mesh simplified within WRAP_SIMPLIFY_ERROR offsets of its
+# bind pose by half-edge collapses inside regions skinned alike (skin weights within
+# WRAP_SIMPLIFY_WEIGHT, L1), when it has at least WRAP_SIMPLIFY_FACES faces (manifest
+# geometry.wrap_simplify_faces; 0: never). The wrap moves by ~15 offsets when its input moves by
+# 1e-4 offsets (bench/pair.py), so a quarter offset costs it nothing.
+WRAP_SIMPLIFY_FACES = 100_000
+WRAP_SIMPLIFY_ERROR = 0.25
+WRAP_SIMPLIFY_WEIGHT = 1e-3
 
 # --- pair synthesis -----------------------------------------------------------------------
 N_POINTS = 32768          # surface samples per mesh

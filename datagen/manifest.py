@@ -36,6 +36,9 @@ Schema (every key optional unless marked; unknown keys are errors)::
                       built, grouped into sources in list order; splits then only hold out)
     [geometry]   n_points = 32768  n_anchors = 4096  n_completion = 512  alpha = 0.02
                  offset = 0.001  wrap = true  radius_ratio = 0.25  extent = 0.95
+                 wrap_simplify_faces = 100000
+                     (meshes with at least this many faces are wrapped simplified within a quarter
+                      offset, inside regions skinned alike, ``wrap.simplified_input``; 0: never)
                  point_dtype = "float32" | "float16"
                  target_surface = "outer" | "all"
                      (where target_points and hence completion_anchors are sampled: "outer" skips
@@ -87,6 +90,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
     "geometry": {"n_points": ((int,), constants.N_POINTS), "n_anchors": ((int,), constants.N_ANCHORS),
                  "n_completion": ((int,), constants.N_COMPLETION), "alpha": ((float,), constants.WRAP_ALPHA),
                  "offset": ((float,), constants.WRAP_OFFSET), "wrap": ((bool,), True),
+                 "wrap_simplify_faces": ((int,), constants.WRAP_SIMPLIFY_FACES),
                  "radius_ratio": ((float,), constants.CYLINDER_RADIUS_RATIO),
                  "extent": ((float,), constants.EXTENT), "point_dtype": ((str,), "float32"),
                  "target_surface": ((str,), "outer")},
@@ -189,6 +193,8 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
     for key in ("n_points", "n_anchors", "n_completion"):
         if sec["geometry"][key] <= 0:
             raise ConfigError(f"geometry.{key} must be > 0, got {sec['geometry'][key]}")
+    if sec["geometry"]["wrap_simplify_faces"] < 0:
+        raise ConfigError(f"geometry.wrap_simplify_faces must be >= 0, got {sec['geometry']['wrap_simplify_faces']}")
     g = sec["geometry"]
     if g["n_anchors"] > g["n_points"] or g["n_completion"] > g["n_points"]:
         raise ConfigError(f"geometry.n_anchors ({g['n_anchors']}) and n_completion ({g['n_completion']}) "

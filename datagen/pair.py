@@ -5,7 +5,9 @@ Stages (paper sections 3.2, 3.4, 3.5; supplement A.2, B.1), each a pure function
 1. skin source and target poses (``geometry/skinning.py``, LBS or DQS); the target stays clean;
 2. one similarity ``N`` per pair (``geometry/normalize.py``): hips frame of the source pose,
    then centre and scale so source and target fit in ``[-extent, extent]^3``;
-3. alpha-wrap the posed source (``wrap.py``), unless ``wrap = false`` (the clean ablation);
+3. alpha-wrap the posed source (``wrap.py``), unless ``wrap = false`` (the clean ablation); a
+   dense mesh (``wrap_simplify_faces``) is wrapped as its bind-pose simplification posed
+   (:meth:`Skinner.wrap_input`), within a quarter offset of the posed mesh;
 4. sample points + unit face normals on the wrapped source and on the clean target
    (``geometry/sampling.py``); with ``target_surface = "outer"`` the target is sampled on its
    outer surface (:func:`sample_target`);
@@ -42,7 +44,7 @@ from .eval import truth
 from .geometry import correspond, cylinders, fps, normalize, outer, sampling, skinning
 from .geometry.transforms import apply
 from .record import PairRecord
-from .wrap import wrap_mesh
+from .wrap import simplified_input, wrap_mesh
 
 
 @dataclass(slots=True, frozen=True)
@@ -55,6 +57,7 @@ class PairParams:
     alpha: float = constants.WRAP_ALPHA
     offset: float = constants.WRAP_OFFSET
     wrap: bool = True
+    wrap_simplify_faces: int = constants.WRAP_SIMPLIFY_FACES  # simplified wrap input from this many faces; 0: never
     radius_ratio: float = constants.CYLINDER_RADIUS_RATIO
     extent: float = constants.EXTENT
     skinning: str = "lbs"
@@ -64,8 +67,8 @@ class PairParams:
     @classmethod
     def from_manifest(cls, geometry: dict, skinning: str, eval: dict | None = None) -> "PairParams":
         """``eval``: ``Manifest.eval_for(split)``."""
-        keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "radius_ratio", "extent",
-                "target_surface")
+        keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "wrap_simplify_faces",
+                "radius_ratio", "extent", "target_surface")
         return cls(**{k: geometry[k] for k in keys}, skinning=skinning, eval=truth.TruthParams.from_config(eval))
 
 
@@ -102,6 +105,7 @@ class Skinner:
         self._parts: outer.ClosedParts | None = None
         self._query: correspond.MeshQuery | None = None
         self._grid = None
+        self._wrap_input: tuple | None = None
         self._frame_joints: tuple | None = None
 
     def globals(self, pose: Pose) -> np.ndarray:
@@ -125,6 +129,17 @@ class Skinner:
         if self._parts is None:
             self._parts = outer.ClosedParts(self.character.vertices, self.character.faces)
         return self._parts
+
+    def wrap_input(self, min_faces: int, offset: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The simplified wrap input (``wrap.simplified_input`` at the bind pose: kept vertices
+        (k,) int64, faces (f', 3) int64 into them), found on first use and kept; None when the
+        mesh has fewer than ``min_faces`` faces or ``min_faces`` is 0 (the mesh itself is wrapped)."""
+        c = self.character
+        if not min_faces or len(c.faces) < min_faces:
+            return None
+        if self._wrap_input is None or self._wrap_input[0] != offset:
+            self._wrap_input = (offset, simplified_input(c.vertices, c.faces, c.skin_joints, c.skin_weights, offset))
+        return self._wrap_input[1]
 
     def crossing_grid(self):
         """The ``pair_kernels.CrossingGrid`` that this character's outer tests rebuild pose after
@@ -195,7 +210,13 @@ def source_mesh(skinner: Skinner, pose: Pose, params: PairParams, timer: StageTi
         verts = skinner.vertices(g[None])[0]  # (v, 3)
     with timer("wrap"):
         if params.wrap:
-            w = wrap_mesh(verts, c.faces, params.alpha, params.offset)
+            simple = skinner.wrap_input(params.wrap_simplify_faces, params.offset)
+            if simple is None:
+                w = wrap_mesh(verts, c.faces, params.alpha, params.offset)
+            else:  # the dense mesh's simplified input, alpha and offset of the mesh's own diagonal
+                kept, faces = simple
+                diag = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
+                w = wrap_mesh(verts[kept], faces, params.alpha * diag, params.offset * diag, relative=False)
             return g, verts, w.vertices, w.faces, w.seconds
     return g, verts, verts, c.faces, 0.0
 

@@ -37,6 +37,35 @@ def wrap_mesh(vertices: np.ndarray, faces: np.ndarray, alpha: float = constants.
     return WrapResult(v, f, time.perf_counter() - t0)
 
 
+def simplified_input(vertices: np.ndarray, faces: np.ndarray, skin_joints: np.ndarray, skin_weights: np.ndarray,
+                     offset: float = constants.WRAP_OFFSET, error: float = constants.WRAP_SIMPLIFY_ERROR,
+                     weight_change: float = constants.WRAP_SIMPLIFY_WEIGHT) -> tuple[np.ndarray, np.ndarray]:
+    """The wrap's input for a dense skinned mesh, found once at its bind pose
+    (``pair_kernels/simplify.cpp``): half-edge collapses, each kept vertex within ``error``
+    offsets of the planes of the faces it absorbed, only where the one-ring is skinned alike
+    (weights within ``weight_change``, L1), borders and non-manifold edges kept.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float, the bind pose; faces : (f, 3) int
+    skin_joints : (v, k) int, skin_weights : (v, k) float
+    offset : the wrap's offset, a fraction of the bounding-box diagonal
+
+    Returns
+    -------
+    kept : (k,) int64, the vertices kept, increasing: ``posed[kept]`` is the simplified mesh in any
+      pose (no new skinning); faces : (f', 3) int64 into ``kept``.
+    """
+    from . import _pair_kernels
+
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
+    kept, f = _pair_kernels.simplify_bounded(
+        v, np.ascontiguousarray(faces, dtype=np.int64), np.ascontiguousarray(skin_joints, dtype=np.int32),
+        np.ascontiguousarray(skin_weights, dtype=np.float64), error * offset * diag, weight_change)
+    return np.asarray(kept), np.asarray(f)
+
+
 def capsule_figure() -> tuple[np.ndarray, np.ndarray]:
     """The embedded test mesh: a triangle soup of overlapping capsules (a stick figure).
 

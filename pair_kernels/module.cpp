@@ -14,6 +14,7 @@
 #include "fps.hpp"
 #include "mesh_query.hpp"
 #include "sampling.hpp"
+#include "simplify.hpp"
 #include "transfer.hpp"
 
 namespace nb = nanobind;
@@ -167,6 +168,31 @@ NB_MODULE(_pair_kernels, m) {
       .def_prop_ro("axis", &CrossingGrid::axis)
       .def_prop_ro("cells", &CrossingGrid::cells)
       .def_prop_ro("entries", &CrossingGrid::entries);
+
+  m.def(
+      "simplify_bounded",
+      [](In<double, -1, 3> vertices, In<std::int64_t, -1, 3> faces, In<std::int32_t, -1, -1> joints,
+         In<double, -1, -1> weights, double max_error, double max_weight_change) {
+        const std::int64_t nv = static_cast<std::int64_t>(vertices.shape(0));
+        check_faces(faces, nv);
+        if (joints.shape(0) != vertices.shape(0) || weights.shape(0) != vertices.shape(0) || joints.shape(1) != weights.shape(1))
+          fail("joints and weights must be (v, k), one row per vertex");
+        if (!(max_error >= 0) || !(max_weight_change >= 0)) fail("max_error and max_weight_change must be >= 0");
+        Simplified s;
+        {
+          nb::gil_scoped_release release;
+          s = simplify_bounded(vertices.data(), nv, faces.data(), static_cast<std::int64_t>(faces.shape(0)), joints.data(),
+                               weights.data(), static_cast<std::int64_t>(joints.shape(1)), max_error, max_weight_change);
+        }
+        auto kept = empty<std::int64_t>({s.kept.size()});
+        std::copy(s.kept.begin(), s.kept.end(), kept.data());
+        auto out = empty<std::int64_t>({s.faces.size() / 3, 3});
+        std::copy(s.faces.begin(), s.faces.end(), out.data());
+        return std::make_tuple(kept, out);
+      },
+      nb::arg("vertices"), nb::arg("faces"), nb::arg("joints"), nb::arg("weights"), nb::arg("max_error"),
+      nb::arg("max_weight_change"),
+      "Bounded-error half-edge collapses within uniformly skinned regions -> (kept (k,) int64, faces (f', 3) int64 into kept).");
 
   m.def(
       "barycentric",
