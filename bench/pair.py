@@ -468,17 +468,30 @@ def peer_pipeline_rows(params) -> list[str]:
     return rows
 
 
+def hausdorff_offsets(a: tuple, b: tuple, offset: float, rng) -> tuple[float, float]:
+    """Two-sided distance of meshes a and b ((vertices, faces) each): STABILITY_SAMPLES area
+    samples of each to the other (exact closest points); (max, 99th percentile) in offsets."""
+    d = np.concatenate([MeshQuery(*b).closest(sample_surface(*a, STABILITY_SAMPLES, rng)[0])[3],
+                        MeshQuery(*a).closest(sample_surface(*b, STABILITY_SAMPLES, rng)[0])[3]])
+    return float(d.max() / offset), float(np.percentile(d, 99) / offset)
+
+
 def dense_level(level: int, params) -> dict:
     """One dense level in this process: Xbot's faces split in four ``level`` times; CPU seconds of
-    the wrap, of the closest points of the source samples (tree refit + query), of everything but
-    the wrap per pair (N_TARGETS targets), peak RSS (loading and subdividing included), and the
-    exactness checks on that mesh."""
+    the wrap input's simplification (once per character), of the wrap, of the closest points of
+    the source samples (tree refit + query), of everything but the wrap per pair (N_TARGETS
+    targets), peak RSS (loading and subdividing included), the exactness checks on that mesh and,
+    where the wrap input is simplified, its distance to the posed mesh and the distance of its
+    wrap to the full mesh's."""
+    from datagen.wrap import wrap_mesh
+
     c = load_character(XBOT)
     c = pair_peer.subdivided(c, level) if level else c
     poses = retarget(read_bvh(CLIP), c, frames=list(CLIP_FRAMES))
     skinner = Skinner(c, params.skinning)
     skinner.hidden_faces()
     skinner.outer_parts()
+    t_simplify, simple = best_cpu(lambda: skinner.wrap_input(params.wrap_simplify_faces, params.offset), out=True)
     with tempfile.TemporaryDirectory(prefix="bench-pair-") as tmp:
         run_source(skinner, poses, params, Path(tmp))
         best = min((run_source(skinner, poses, params, Path(tmp)) for _ in range(2)), key=lambda r: r["total"])
@@ -488,15 +501,26 @@ def dense_level(level: int, params) -> dict:
     t_closest = min(best_cpu(lambda: query.closest(src.points)) for _ in range(3))
     _, _, _, dist = query.closest(src.points)
     sub = np.random.default_rng(SEED).choice(len(src.points), 16, replace=False)
-    brute = brute_closest_distance(src.vertices, np.asarray(c.faces, np.int64), src.points[sub])
+    faces = np.asarray(c.faces, np.int64)
+    brute = brute_closest_distance(src.vertices, faces, src.points[sub])
     diag = float(np.linalg.norm(src.vertices.max(0) - src.vertices.min(0)))
     rec = best["records"][0]
-    return {"faces": len(c.faces), "wrap": best["source"]["wrap"], "wrap_faces": len(src.wrap_faces),
-            "closest": t_closest, "rest": rest_per_pair(best), "write": best["write"] / best["k"],
-            "total": best["total"] / best["k"], "rss": rss,
-            "closest_err": float(np.abs(dist[sub] - brute).max() / diag),
-            "fps_ok": bool(greedy_ok(src.points, src.anchor_idx)),
-            "comp_ok": bool(np.all(np.diff(rec.completion_dist) <= 0))}
+    out = {"faces": len(c.faces), "wrap": best["source"]["wrap"], "wrap_faces": len(src.wrap_faces),
+           "closest": t_closest, "rest": rest_per_pair(best), "write": best["write"] / best["k"],
+           "total": best["total"] / best["k"], "rss": rss,
+           "closest_err": float(np.abs(dist[sub] - brute).max() / diag),
+           "fps_ok": bool(greedy_ok(src.points, src.anchor_idx)),
+           "comp_ok": bool(np.all(np.diff(rec.completion_dist) <= 0)),
+           "input_faces": len(faces) if simple is None else len(simple[1]), "simplify": t_simplify}
+    if simple is not None:
+        rng = np.random.default_rng(SEED)
+        offset = params.offset * diag
+        kept, sfaces = simple
+        out["input_dist"] = hausdorff_offsets((src.vertices, faces), (src.vertices[kept], sfaces), offset, rng)
+        full = wrap_mesh(src.vertices, faces, params.alpha * diag, offset, relative=False)
+        out["wrap_dist"] = hausdorff_offsets((np.asarray(full.vertices), np.asarray(full.faces, np.int64)),
+                                             (src.wrap_vertices, np.asarray(src.wrap_faces, np.int64)), offset, rng)
+    return out
 
 
 def dense_rows(params) -> list[str]:
@@ -517,14 +541,19 @@ def dense_rows(params) -> list[str]:
     rows = []
     for d in out:
         if "total" not in d:
-            rows.append(f"| {d['faces']} | | | | | | | |")
+            rows.append(f"| {d['faces']} | | | | | | | | | | |")
             continue
         ratio = d["total"] / base if base else float("nan")
-        rows.append(f"| {d['faces']} | {d['wrap']:.2f} ({d['wrap_faces']} faces) | {d['closest'] * 1e3:.0f} | "
-                    f"{d['rest']:.3f} | {d['total']:.3f} | {ratio:.2f}x (<= {MAX_DENSE_RATIO:g}x: "
-                    f"{verdict(ratio <= MAX_DENSE_RATIO)}) | {d['rss']:.0f} | closest vs brute force "
-                    f"{d['closest_err']:.0e} of the diagonal, FPS farthest {d['fps_ok']}, completion non-increasing "
-                    f"{d['comp_ok']} |")
+        if "input_dist" in d:
+            simplified = (f"{d['input_faces']} ({d['simplify']:.2f} s) | {d['input_dist'][0]:.2f} | "
+                          f"{d['wrap_dist'][0]:.1f} ({d['wrap_dist'][1]:.1f})")
+        else:
+            simplified = f"{d['input_faces']} (the mesh) | 0 | 0"
+        rows.append(f"| {d['faces']} | {simplified} | {d['wrap']:.2f} ({d['wrap_faces']} faces) | "
+                    f"{d['closest'] * 1e3:.0f} | {d['rest']:.3f} | {d['total']:.3f} | {ratio:.2f}x (<= "
+                    f"{MAX_DENSE_RATIO:g}x: {verdict(ratio <= MAX_DENSE_RATIO)}) | {d['rss']:.0f} | closest vs brute "
+                    f"force {d['closest_err']:.0e} of the diagonal, FPS farthest {d['fps_ok']}, completion "
+                    f"non-increasing {d['comp_ok']} |")
     return rows
 
 
@@ -549,18 +578,13 @@ def wrap_stability_rows(params) -> list[str]:
             w = wrap_mesh(x, f, alpha, offset, relative=False)
             return np.asarray(w.vertices, np.float64), np.asarray(w.faces, np.int64)
 
-        def hausdorff(a, b):  # (max, 99th percentile) of both one-sided distances, in offsets
-            d = np.concatenate([MeshQuery(*b).closest(sample_surface(*a, STABILITY_SAMPLES, rng)[0])[3],
-                                MeshQuery(*a).closest(sample_surface(*b, STABILITY_SAMPLES, rng)[0])[3]])
-            return d.max() / offset, np.percentile(d, 99) / offset
-
         w0 = wrap(v)
         cells = []
         for eps in (0.0, *STABILITY_EPS):
             step = rng.normal(size=v.shape)
             step *= eps * offset / np.linalg.norm(step, axis=1, keepdims=True)
             w1 = wrap(v + step)
-            h, h99 = hausdorff(w0, w1)
+            h, h99 = hausdorff_offsets(w0, w1, offset, rng)
             cells.append(f"{h:.2f} ({h99:.2f}; {len(w1[1])} faces)")
         rows.append(f"| {label} | {len(w0[1])} | " + " | ".join(cells) + " |")
         print(rows[-1], flush=True)
@@ -585,7 +609,7 @@ def main(argv: list[str]) -> int:
         done.append((label, c, src, poses))
     rates_md = rate_rows(params)
     pipeline_md = peer_pipeline_rows(params)
-    dense_md = dense_rows(params) if XBOT.exists() and "--no-dense" not in argv else ["| (skipped) | | | | | | | |"]
+    dense_md = dense_rows(params) if XBOT.exists() and "--no-dense" not in argv else ["| (skipped) | | | | | | | | | | |"]
     stability_md = wrap_stability_rows(params)
     peers_md = [row for label, c, src, _ in done for row in peer_rows(label, c, src, params, quick)]
     outer_md = [outer_row(label, c, poses, params) for label, c, _, poses in done]
@@ -626,14 +650,22 @@ def main(argv: list[str]) -> int:
         *pipeline_md,
         "",
         "Dense meshes: Xbot with every face split in four 0, 1, 2 times (same surface; skin weights of a "
-        "new vertex the mean of its edge's), each level in a fresh process; wrap CPU s per source, closest "
-        "points of the 32768 source samples (refit + query), CPU s per pair (4 targets), the ratio to the "
-        "49k-face level, peak RSS, and the exactness checks on that full-resolution mesh. The wrap input "
-        "is the full mesh (no simplification), so the wrap's result is the wrap of the full mesh:",
+        "new vertex the mean of its edge's), each level in a fresh process. From "
+        f"{params.wrap_simplify_faces} faces (manifest geometry.wrap_simplify_faces) the wrap's input is the "
+        "mesh simplified at its bind pose (`wrap.simplified_input`: half-edge collapses within a quarter "
+        "offset, inside regions skinned alike; CPU s once per character, not counted per pair), posed by "
+        "its own vertices: its two-sided distance to the posed mesh, and the distance of its wrap to the "
+        "wrap of the full posed mesh (max, 99th percentile), in offsets, by "
+        f"{STABILITY_SAMPLES} samples per mesh; the floor of the latter is the wrap's own instability "
+        "(the table after this one). Then the wrap CPU s per source, closest points of the 32768 source "
+        "samples (refit + query), CPU s per pair (4 targets), the ratio to the 49k-face level, peak RSS, "
+        "and the exactness checks on the full-resolution mesh (correspondence, target sampling and "
+        "completion use it, never the simplified input):",
         "",
-        "| faces | wrap s | closest points ms | everything but the wrap s per pair | everything s per pair "
-        "(incl. wrap, write) | vs 49k faces | peak RSS MiB | exactness |",
-        "|---|---|---|---|---|---|---|---|",
+        "| faces | wrap input faces (simplify s) | input vs posed mesh | wrap vs the full mesh's wrap | wrap s | "
+        "closest points ms | everything but the wrap s per pair | everything s per pair (incl. wrap, write) | "
+        "vs 49k faces | peak RSS MiB | exactness |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *dense_md,
         "",
         "How far the wrap moves when its input moves a little: the source pose's wrap against the wrap of the "

@@ -126,6 +126,34 @@ void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const 
   slot.resize(n_faces);
   for (std::int64_t f = 0; f < n_faces; ++f)
     slot[f] = first[static_cast<std::size_t>(range[4 * f]) * nv_ + range[4 * f + 2]]++;
+  // each cell lists its triangles twice, for a ray along +axis by decreasing farthest depth and
+  // for a ray along -axis by increasing nearest depth (counting sorts on kDepthBuckets buckets):
+  // a query stops at the first triangle whose bucket, and every later one, lies wholly behind
+  // it; t[13] and t[14] hold those bounds
+  const std::int32_t n_buckets = static_cast<std::int32_t>(std::clamp<std::int64_t>(n_faces, 1, kDepthBuckets));
+  const double w_lo = lo[axis_], w_scale = hi[axis_] > lo[axis_] ? n_buckets / (hi[axis_] - lo[axis_]) : 0.0;
+  std::vector<std::int32_t>&bucket = scratch_.bucket, &bucket_first = scratch_.bucket_first, &order = scratch_.order,
+                            &next = scratch_.next;
+  std::vector<double>& reach = scratch_.reach;
+  bucket.resize(2 * n_faces), bucket_first.resize(2 * (n_buckets + 1)), order.resize(2 * n_faces), reach.resize(2 * n_buckets);
+  for (int dir = 0; dir < 2; ++dir) {  // 0: +axis, farthest first; 1: -axis, nearest first
+    std::int32_t* bucket_d = &bucket[dir * n_faces];
+    std::int32_t* first_d = &bucket_first[dir * (n_buckets + 1)];
+    double* reach_d = &reach[dir * n_buckets];
+    const double sign = dir == 0 ? 1.0 : -1.0;
+    std::fill(first_d, first_d + n_buckets + 1, 0);
+    std::fill(reach_d, reach_d + n_buckets, -std::numeric_limits<double>::infinity());
+    for (std::int64_t f = 0; f < n_faces; ++f) {
+      const double w = box[6 * f + (dir == 0 ? 3 : 0) + axis_];
+      std::int32_t b = std::clamp<std::int32_t>(static_cast<std::int32_t>((w - w_lo) * w_scale), 0, n_buckets - 1);
+      if (dir == 0) b = n_buckets - 1 - b;
+      bucket_d[f] = b, reach_d[b] = std::max(reach_d[b], sign * w);
+      ++first_d[b + 1];
+    }
+    for (std::int32_t b = n_buckets - 1; b > 0; --b) reach_d[b - 1] = std::max(reach_d[b - 1], reach_d[b]);  // and every later bucket
+    for (std::int32_t b = 0; b < n_buckets; ++b) first_d[b + 1] += first_d[b];
+    for (std::int64_t f = 0; f < n_faces; ++f) order[dir * n_faces + first_d[bucket_d[f]]++] = static_cast<std::int32_t>(f);
+  }
   tri_.resize(kStride * n_faces);
   for (std::int64_t f = 0; f < n_faces; ++f) {
     double pu[3], pv[3], pw[3];
@@ -137,37 +165,15 @@ void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const 
     double* t = &tri_[kStride * static_cast<std::size_t>(slot[f])];
     t[0] = bx[u_], t[1] = bx[3 + u_], t[2] = bx[v_], t[3] = bx[3 + v_];
     for (int k = 0; k < 3; ++k) t[4 + 2 * k] = pu[k], t[5 + 2 * k] = pv[k], t[10 + k] = pw[k];
+    t[13] = reach[bucket[f]], t[14] = -reach[n_buckets + bucket[n_faces + f]];
   }
-  // each cell lists its triangles twice, for a ray along +axis by decreasing farthest depth and
-  // for a ray along -axis by increasing nearest depth (counting sorts on kDepthBuckets buckets):
-  // a query stops at the first triangle whose bucket, and every later one, lies wholly behind
-  // it; t[13] and t[14] hold those bounds
-  const std::int32_t n_buckets = static_cast<std::int32_t>(std::clamp<std::int64_t>(n_faces, 1, kDepthBuckets));
-  const double w_lo = lo[axis_], w_scale = hi[axis_] > lo[axis_] ? n_buckets / (hi[axis_] - lo[axis_]) : 0.0;
-  std::vector<std::int32_t>&bucket = scratch_.bucket, &bucket_first = scratch_.bucket_first, &order = scratch_.order,
-                            &next = scratch_.next;
-  std::vector<double>& reach = scratch_.reach;
-  bucket.resize(n_faces), bucket_first.resize(n_buckets + 1), order.resize(n_faces), reach.resize(n_buckets);
   start_ = count;
-  for (int dir = 0; dir < 2; ++dir) {  // 0: +axis, farthest first; 1: -axis, nearest first
-    const double sign = dir == 0 ? 1.0 : -1.0;
-    std::fill(bucket_first.begin(), bucket_first.end(), 0);
-    std::fill(reach.begin(), reach.end(), -std::numeric_limits<double>::infinity());
-    for (std::int64_t f = 0; f < n_faces; ++f) {
-      const double w = box[6 * f + (dir == 0 ? 3 : 0) + axis_];
-      std::int32_t b = std::clamp<std::int32_t>(static_cast<std::int32_t>((w - w_lo) * w_scale), 0, n_buckets - 1);
-      if (dir == 0) b = n_buckets - 1 - b;
-      bucket[f] = b, reach[b] = std::max(reach[b], sign * w);
-      ++bucket_first[b + 1];
-    }
-    for (std::int32_t b = n_buckets - 1; b > 0; --b) reach[b - 1] = std::max(reach[b - 1], reach[b]);  // and every later bucket
-    for (std::int32_t b = 0; b < n_buckets; ++b) bucket_first[b + 1] += bucket_first[b];
-    for (std::int64_t f = 0; f < n_faces; ++f) order[bucket_first[bucket[f]]++] = static_cast<std::int32_t>(f);
-    for (std::int64_t f = 0; f < n_faces; ++f) tri_[kStride * static_cast<std::size_t>(slot[f]) + 13 + dir] = sign * reach[bucket[f]];
+  for (int dir = 0; dir < 2; ++dir) {
     std::vector<std::int32_t>& items = dir == 0 ? items_ : items_back_;
     items.resize(count.back());
     next.assign(start_.begin(), start_.end() - 1);
-    for (std::int32_t f : order) {
+    for (std::int64_t k = 0; k < n_faces; ++k) {
+      const std::int32_t f = order[dir * n_faces + k];
       const std::int32_t* r = &range[4 * f];
       for (std::int32_t i = r[0]; i <= r[1]; ++i)
         for (std::int32_t j = r[2]; j <= r[3]; ++j) items[next[static_cast<std::size_t>(i) * nv_ + j]++] = slot[f];
