@@ -59,10 +59,18 @@ def simplified_input(vertices: np.ndarray, faces: np.ndarray, skin_joints: np.nd
     from . import _pair_kernels
 
     v = np.ascontiguousarray(vertices, dtype=np.float64)
+    j = np.ascontiguousarray(skin_joints, dtype=np.int32)
+    w = np.ascontiguousarray(skin_weights, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
-    kept, f = _pair_kernels.simplify_bounded(
-        v, np.ascontiguousarray(faces, dtype=np.int64), np.ascontiguousarray(skin_joints, dtype=np.int32),
-        np.ascontiguousarray(skin_weights, dtype=np.float64), error * offset * diag, weight_change)
+    # vertices at one position with one skin (UV seams) welded to the first of them, so that seams
+    # are no borders: they move as one in every pose
+    order = np.argsort(j, axis=1, kind="stable")  # each row's influences by joint
+    key = np.concatenate([v, np.take_along_axis(j, order, 1), np.take_along_axis(w, order, 1)], axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    f = first[inverse.ravel()][f]  # (f, 3) on the representatives
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    kept, f = _pair_kernels.simplify_bounded(v, np.ascontiguousarray(f), j, w, error * offset * diag, weight_change)
     return np.asarray(kept), np.asarray(f)
 
 
