@@ -38,7 +38,8 @@ CrossingGrid::CrossingGrid(const double* vertices, std::int64_t n_vertices, cons
   build(vertices, n_vertices, faces, n_faces);
 }
 
-void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces) {
+void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces,
+                         std::int64_t queries) {
   if (n_faces > std::numeric_limits<std::int32_t>::max() / kMaxEntriesPerFace) throw std::invalid_argument("too many faces");
   (void)n_vertices;
   std::vector<double>& box = scratch_.box;
@@ -78,10 +79,13 @@ void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const 
     items_.clear(), items_back_.clear(), tri_.clear(), mid_.assign(1, 0.0);
     return;
   }
-  // about one cell per four triangles, square cells; coarser while the cell lists would exceed
-  // kMaxEntriesPerFace entries per triangle (large overlapping triangles)
+  // about one cell per four triangles (at most one per query when told how many), square cells;
+  // coarser while the cell lists would exceed kMaxEntriesPerFace entries per triangle (large
+  // overlapping triangles)
   double su = std::max(hi[u_] - lo[u_], 1e-300), sv = std::max(hi[v_] - lo[v_], 1e-300);
-  double cell = std::sqrt(su * sv / (0.25 * n_faces));
+  double n_cells_wanted = 0.25 * static_cast<double>(n_faces);
+  if (queries > 0) n_cells_wanted = std::min(n_cells_wanted, static_cast<double>(queries));
+  double cell = std::sqrt(su * sv / std::max(n_cells_wanted, 1.0));
   auto cu = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_u_) * inv_u_), 0, nu_ - 1); };
   auto cv = [&](double x) { return std::clamp<std::int32_t>(static_cast<std::int32_t>((x - lo_v_) * inv_v_), 0, nv_ - 1); };
   lo_u_ = lo[u_], lo_v_ = lo[v_];

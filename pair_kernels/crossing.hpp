@@ -34,8 +34,12 @@ class CrossingGrid {
   CrossingGrid(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces);
 
   // the same for new vertices and faces (a mesh in another pose), reusing this grid's buffers: a
-  // dense mesh's grid is ~200 B per face, which fresh allocations would page in on every build
-  void build(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces);
+  // dense mesh's grid is ~200 B per face, which fresh allocations would page in on every build.
+  // queries > 0: about how many queries will follow; the grid then has at most about that many
+  // cells (one per four faces otherwise): on a dense mesh a finer grid costs more to build than
+  // its queries save
+  void build(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces,
+             std::int64_t queries = 0);
 
   // winding number at each query (q*3) -> out (q)
   void winding(const double* queries, std::int64_t n, std::int32_t* out) const;

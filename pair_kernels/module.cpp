@@ -145,14 +145,15 @@ NB_MODULE(_pair_kernels, m) {
           nb::arg("vertices"), nb::arg("faces"))
       .def(
           "build",
-          [](CrossingGrid& self, In<double, -1, 3> vertices, In<std::int64_t, -1, 3> faces) {
+          [](CrossingGrid& self, In<double, -1, 3> vertices, In<std::int64_t, -1, 3> faces, std::int64_t queries) {
             std::int64_t nv = static_cast<std::int64_t>(vertices.shape(0));
             check_faces(faces, nv);
             nb::gil_scoped_release release;
-            self.build(vertices.data(), nv, faces.data(), static_cast<std::int64_t>(faces.shape(0)));
+            self.build(vertices.data(), nv, faces.data(), static_cast<std::int64_t>(faces.shape(0)), queries);
           },
-          nb::arg("vertices"), nb::arg("faces"),
-          "Rebuild for new vertices and faces (another pose), reusing this grid's buffers.")
+          nb::arg("vertices"), nb::arg("faces"), nb::arg("queries") = 0,
+          "Rebuild for new vertices and faces (another pose), reusing this grid's buffers; queries > 0: "
+          "about how many queries follow (at most about that many cells).")
       .def(
           "winding",
           [](const CrossingGrid& self, In<double, -1, 3> queries) {

@@ -70,6 +70,10 @@ def test_a_rebuilt_grid_answers_as_a_new_one():
         assert np.array_equal(g.winding(q), K.CrossingGrid(v, f).winding(q))
         assert (g.cells, g.entries, g.axis) == (K.CrossingGrid(v, f).cells, K.CrossingGrid(v, f).entries,
                                                 K.CrossingGrid(v, f).axis)
+        coarse = K.CrossingGrid(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+        coarse.build(v, f, queries=2)  # told of few queries: a few cells, the same answers
+        assert coarse.cells <= 8 and (coarse.cells < g.cells or g.cells <= 8)
+        assert np.array_equal(coarse.winding(q), g.winding(q))
 
 
 def test_closed_parts_of_no_faces_and_outer_test_without_faces():

@@ -241,21 +241,21 @@ class OuterTest:
     vertices : (v, 3) float, faces : (f, 3) int; eps : probe offset in mesh units (default
     ``probe_eps(vertices)``); parts : the mesh's :class:`ClosedParts` (found here when None; a
     character passes the ones of its bind pose); grid : a ``pair_kernels.CrossingGrid`` to rebuild
-    for this mesh, reusing its buffers (a character's, pose after pose; None: a new one).
+    for this mesh, reusing its buffers (a character's, pose after pose; None: a new one); queries :
+    about how many queries will follow, if known (a dense mesh then gets a coarser grid).
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, eps: float | None = None,
                  accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None,
-                 grid: "_pair_kernels.CrossingGrid | None" = None):
+                 grid: "_pair_kernels.CrossingGrid | None" = None, queries: int = 0):
         v = np.ascontiguousarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         self.eps = probe_eps(v) if eps is None else float(eps)
         self.accuracy = float(accuracy)
         closed, open_ = (parts or ClosedParts(v, f)).split(v)
         if grid is None:
-            grid = _pair_kernels.CrossingGrid(v, closed)
-        else:
-            grid.build(v, closed)
+            grid = _pair_kernels.CrossingGrid(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+        grid.build(v, closed, queries)
         self._grid = grid
         self._bvh = None
         if len(open_):
@@ -311,7 +311,8 @@ def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random
     from .sampling import area_cdf, draw_samples
 
     sample_faces = faces if sample_faces is None else sample_faces
-    test = OuterTest(vertices, faces, eps, accuracy, parts, grid)
+    first_round = int(np.ceil(n / 0.9 * 1.05))  # the draws of the first round, below
+    test = OuterTest(vertices, faces, eps, accuracy, parts, grid, queries=first_round)
     mesh = area_cdf(vertices, sample_faces)
     pts, nrm = [np.zeros((0, 3))], [np.zeros((0, 3))]
     drawn = kept = 0
