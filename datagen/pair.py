@@ -106,6 +106,7 @@ class Skinner:
         self._query: correspond.MeshQuery | None = None
         self._grid = None
         self._wrap_input: tuple | None = None
+        self._sample_faces: np.ndarray | None = None
         self._frame_joints: tuple | None = None
 
     def globals(self, pose: Pose) -> np.ndarray:
@@ -140,6 +141,13 @@ class Skinner:
         if self._wrap_input is None or self._wrap_input[0] != offset:
             self._wrap_input = (offset, simplified_input(c.vertices, c.faces, c.skin_joints, c.skin_weights, offset))
         return self._wrap_input[1]
+
+    def sample_faces(self) -> np.ndarray:
+        """(s, 3) int64 the faces the targets are drawn on: those not hidden at the bind pose
+        (:meth:`hidden_faces`), found once."""
+        if self._sample_faces is None:
+            self._sample_faces = np.ascontiguousarray(self.character.faces[~self.hidden_faces()], dtype=np.int64)
+        return self._sample_faces
 
     def crossing_grid(self):
         """The ``pair_kernels.CrossingGrid`` that this character's outer tests rebuild pose after
@@ -296,7 +304,7 @@ def sample_target(skinner: Skinner, vertices: np.ndarray, params: PairParams, rn
     if hidden is None or not hidden.any():
         pts, nrm, _, _ = sampling.sample_surface(vertices, c.faces, params.n_points, rng)
         return pts, nrm
-    return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=c.faces[~hidden],
+    return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=skinner.sample_faces(),
                               parts=skinner.outer_parts(), grid=skinner.crossing_grid())
 
 

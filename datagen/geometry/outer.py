@@ -249,10 +249,9 @@ class OuterTest:
                  accuracy: float = constants.OUTER_FAST_ACCURACY, parts: ClosedParts | None = None,
                  grid: "_pair_kernels.CrossingGrid | None" = None, queries: int = 0):
         v = np.ascontiguousarray(vertices, dtype=np.float64)
-        f = np.asarray(faces, dtype=np.int64)
         self.eps = probe_eps(v) if eps is None else float(eps)
         self.accuracy = float(accuracy)
-        closed, open_ = (parts or ClosedParts(v, f)).split(v)
+        closed, open_ = (parts or ClosedParts(v, faces)).split(v)
         if grid is None:
             grid = _pair_kernels.CrossingGrid(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
         grid.build(v, closed, queries)
@@ -262,7 +261,7 @@ class OuterTest:
             import igl
 
             self._bvh = igl.FastWindingNumberBVH()
-            self._bvh.init(v, np.ascontiguousarray(f[open_]), 2)
+            self._bvh.init(v, np.ascontiguousarray(np.asarray(faces)[open_], dtype=np.int64), 2)
 
     def winding(self, queries: np.ndarray) -> np.ndarray:
         """queries : (q, 3) float -> (q,) float64 winding numbers (integers on closed parts)."""
