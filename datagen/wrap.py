@@ -43,7 +43,9 @@ def simplified_input(vertices: np.ndarray, faces: np.ndarray, skin_joints: np.nd
     """The wrap's input for a dense skinned mesh, found once at its bind pose
     (``pair_kernels/simplify.cpp``): half-edge collapses, each kept vertex within ``error``
     offsets of the planes of the faces it absorbed, only where the one-ring is skinned alike
-    (weights within ``weight_change``, L1), borders and non-manifold edges kept.
+    (weights within ``weight_change``, L1), borders and non-manifold edges kept; vertices at one
+    position with one skin (UV seams) are welded first. Measured on Xbot subdivided to 786k faces
+    (bench/pair.py): 87k faces, within 0.17 offsets of the posed mesh in the bench's poses.
 
     Parameters
     ----------

@@ -11,7 +11,7 @@ namespace pair_kernels {
 namespace {
 
 constexpr double kMinNormalDot = 0.5;  // a moved face's normal turns by at most 60 degrees
-constexpr double kMinArea2 = 1e-24;    // a moved face's squared double area, relative to its squared longest edge^2
+constexpr double kMinArea2 = 1e-24;    // a moved face's (2 area)^2 / (longest edge)^4 at least this
 
 using Vec = std::array<double, 3>;
 using Quadric = std::array<double, 10>;  // xx xy xz xw yy yz yw zz zw ww of the plane quadric
@@ -27,8 +27,8 @@ double error(const Quadric& q, const Vec& p) {
          2 * q[6] * y + q[7] * z * z + 2 * q[8] * z + q[9];
 }
 
-// unit normal of triangle (a, b, c) and its squared double area relative to the squared longest edge^2
-// (0 for a degenerate triangle)
+// unit normal of triangle (a, b, c) and its shape quality (2 area)^2 / (longest edge)^4 (0 for a
+// degenerate triangle)
 Vec unit_normal(const Vec& a, const Vec& b, const Vec& c, double* quality) {
   Vec n = cross(sub(b, a), sub(c, a));
   const double n2 = dot(n, n);
@@ -56,7 +56,7 @@ class Collapser {
         if (weights[i * n_influences + k] != 0) w.emplace_back(joints[i * n_influences + k], weights[i * n_influences + k]);
       std::sort(w.begin(), w.end());
       for (std::size_t k = 0; k < w.size(); ++k) {
-        if (!skin_.empty() && static_cast<std::int64_t>(skin_.size()) > skin_start_[i] && skin_.back().first == w[k].first)
+        if (static_cast<std::int64_t>(skin_.size()) > skin_start_[i] && skin_.back().first == w[k].first)
           skin_.back().second += w[k].second;
         else
           skin_.push_back(w[k]);
@@ -85,7 +85,7 @@ class Collapser {
     }
     for (std::int64_t t = 0; t < n_faces; ++t)
       for (std::int64_t v : tri_[t]) faces_of_[v].push_back(t);
-    lock_non_manifold(n_vertices, n_faces);
+    lock_non_manifold();
   }
 
   // passes over the faces until one collapses nothing
@@ -135,20 +135,20 @@ class Collapser {
  private:
   // vertices on an edge that is not shared by exactly two faces traversing it in opposite
   // directions never move
-  void lock_non_manifold(std::int64_t n_vertices, std::int64_t n_faces) {
+  void lock_non_manifold() {
+    const std::size_t n_faces = tri_.size();
     struct Edge {
       std::int64_t lo, hi;
       int forward;
     };
     std::vector<Edge> edges;
     edges.reserve(3 * n_faces);
-    for (std::int64_t t = 0; t < n_faces; ++t)
+    for (std::size_t t = 0; t < n_faces; ++t)
       for (int k = 0; k < 3; ++k) {
         const std::int64_t a = tri_[t][k], b = tri_[t][(k + 1) % 3];
         edges.push_back({std::min(a, b), std::max(a, b), a < b ? 1 : 0});
       }
     std::sort(edges.begin(), edges.end(), [](const Edge& x, const Edge& y) { return x.lo != y.lo ? x.lo < y.lo : x.hi < y.hi; });
-    (void)n_vertices;
     for (std::size_t i = 0; i < edges.size();) {
       std::size_t j = i;
       int forward = 0;

@@ -6,13 +6,14 @@
 // input's own vertices, with no new skinning. A collapse is taken when its quadric error (the sum
 // of squared distances of b to the planes of the input faces merged into a and b, Garland and
 // Heckbert 1997) is at most max_error^2; so every kept vertex lies within max_error of the plane of
-// every input face it absorbed, and only between vertices whose skin weights differ by at most
-// max_weight_change (L1 over joints): the collapsed region is skinned as one, so the bound holds
-// in every pose up to the blended transforms' stretch. Collapses that would flip or degenerate a face (its normal turning
-// by more than kMaxNormalTurn) or break the link condition are refused; vertices on a border, on
-// a non-manifold or inconsistently oriented edge, never move, so seams, holes and part borders are
-// kept exactly. Passes over the faces collapse what they can until a pass collapses nothing (the
-// order is the faces' order: deterministic).
+// every input face it absorbed. A vertex is removed only where its one-ring is skinned as it and
+// every vertex it absorbed (weights within max_weight_change, L1 over joints): that surface moves
+// with one blend in every pose, so the bound holds in every pose up to the blend's stretch.
+// Collapses that would flip or degenerate a face (its normal turning by more than 60 degrees) or
+// break the link condition are refused; vertices on a border or on a non-manifold or
+// inconsistently oriented edge never move, so holes and part borders are kept exactly. Passes over
+// the faces collapse what they can until a pass collapses nothing (in the faces' order:
+// deterministic).
 #pragma once
 
 #include <cstdint>
