@@ -187,7 +187,7 @@ def test_robot_rigid_parts_and_unnormalized_weights_counted():
 def test_naming_is_the_retargeting_convention():
     """The reader's ``naming`` is ``skeleton_maps.detect_convention``, the one the retargeter uses."""
     if not CHARACTERS.is_dir():
-        pytest.skip(f"real characters not present at {CHARACTERS}")
+        pytest.skip(reason=f"real characters not present at {CHARACTERS} (real-data tests run only beside a shared/ checkout)")
     want = {"Xbot.glb": "mixamo", "delfem2_rig_transfer_from_bvh.glb": "cmu", "RobotExpressive.glb": "blender",
             "CesiumMan.glb": "cesium_man", "bitmoji.glb": "other", "Fox.glb": "other"}
     for name, conv in want.items():
