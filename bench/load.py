@@ -33,14 +33,16 @@ def timed(fn) -> float:
     return time.perf_counter() - t
 
 
-def alternate(fns: dict, repeat: int) -> dict[str, float]:
-    """Median seconds of each callable, run in alternation (one warm-up round first)."""
+def alternate(fns: dict, repeat: int, clock=None) -> dict:
+    """Median seconds of each callable by ``clock`` (default ``timed``), run in alternation (one
+    warm-up round first)."""
+    clock = clock or timed
     for fn in fns.values():
         fn()
     times = {k: [] for k in fns}
     for _ in range(repeat):
         for k, fn in fns.items():
-            times[k].append(timed(fn))
+            times[k].append(clock(fn))
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -118,13 +120,7 @@ def clip_sampling(repeat: int) -> str:
         if one is not None:
             fns[label, "one"] = one
         fns[label, "all"] = every
-    for fn in fns.values():
-        fn()
-    times = {key: [] for key in fns}
-    for _ in range(repeat):
-        for key, fn in fns.items():
-            times[key].append(cpu_seconds(fn))
-    med = {key: statistics.median(v) for key, v in times.items()}
+    med = alternate(fns, repeat, cpu_seconds)
     rows = ["| clip | frames x joints | fixed cost (load, one frame) | per frame | per joint-frame | "
             "per joint-frame vs BVH (cmu_01_01.bvh) |", "|---|---|---|---|---|---|"]
     per = {}
