@@ -309,17 +309,19 @@ def sample_outer(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random
     """
     from .sampling import area_cdf, draw_samples
 
+    def round_size(kept: int, drawn: int) -> int:  # what is missing over the fraction kept so far
+        frac = kept / drawn if drawn else 0.9
+        return int(np.ceil((n - kept) / max(frac, 1 / 16) * 1.05))
+
     sample_faces = faces if sample_faces is None else sample_faces
-    first_round = int(np.ceil(n / 0.9 * 1.05))  # the draws of the first round, below
-    test = OuterTest(vertices, faces, eps, accuracy, parts, grid, queries=first_round)
+    test = OuterTest(vertices, faces, eps, accuracy, parts, grid, queries=round_size(0, 0))
     mesh = area_cdf(vertices, sample_faces)
     pts, nrm = [np.zeros((0, 3))], [np.zeros((0, 3))]
     drawn = kept = 0
     for _ in range(constants.SAMPLE_OUTER_MAX_ROUNDS):
         if kept >= n:
             break
-        frac = kept / drawn if drawn else 0.9
-        m = int(np.ceil((n - kept) / max(frac, 1 / 16) * 1.05))
+        m = round_size(kept, drawn)
         p, q, _, _ = draw_samples(mesh, m, rng)  # (m, 3) each
         ok = test(p, q)
         pts.append(p[ok])
