@@ -38,8 +38,9 @@ FAILURES_NAME = "failures.parquet"
 FAILURES_PATH = f"meta/failures/{FAILURES_NAME}"
 
 _TMP_RE = re.compile(r"^\..+\.tmp-\d+$")
-#: a shard's path inside the output folder: ``<split>/shard-NNNNN.parquet``
-SHARD_PATH_RE = re.compile(r"^[^/]+/shard-\d{5}\.parquet$")
+#: a shard's path inside the output folder: ``<split>/shard-<12 hex>.parquet`` (a plan's shards,
+#: named by their content, ``shard_key_name``) or ``<split>/shard-NNNNN.parquet`` (``shard_name``)
+SHARD_PATH_RE = re.compile(r"^[^/]+/shard-(\d{5}|[0-9a-f]{12})\.parquet$")
 
 #: the failures table: one row per pair that could not be built
 FAILURES_SCHEMA = pa.schema([
@@ -64,6 +65,13 @@ def shard_name(i: int) -> str:
     if not isinstance(i, int) or isinstance(i, bool) or not 0 <= i < 100_000:
         raise ValueError(f"shard index {i!r}: expected an integer in [0, 99999]")
     return f"shard-{i:05d}.parquet"
+
+
+def shard_key_name(key: str) -> str:
+    """File name of the shard whose content key is ``key`` (12 hex digits): ``shard-<key>.parquet``."""
+    if not re.fullmatch(r"[0-9a-f]{12}", key):
+        raise ValueError(f"shard key {key!r}: expected 12 lowercase hex digits")
+    return f"shard-{key}.parquet"
 
 
 def temp_path(path: str | os.PathLike) -> Path:
