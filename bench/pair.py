@@ -343,7 +343,8 @@ def best_cpu(fn, out: bool = False):
 def realdata_rows(params) -> list[str]:
     """Hidden shares of the Xbot pairs of manifests/realdata.toml in both modes (as a build makes them)."""
     from datagen.inputs import ShardInputs, pair_rng, source_rng
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     plan = make_plan(load_manifest(Path(__file__).resolve().parents[1] / "manifests" / "realdata.toml"))
     m = plan.manifest

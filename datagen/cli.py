@@ -15,7 +15,7 @@ _HANDLERS = {
     "inspect": ("datagen.assets.inspect", "cmd_inspect"),
     "pose": ("datagen.assets.pose_io", "cmd_pose"),
     "assets": ("datagen.assets.procedural", "cmd_assets"),
-    "plan": ("datagen.manifest", "cmd_plan"),
+    "plan": ("datagen.plan.cli", "cmd_plan"),
     "build": ("datagen.executors.base", "cmd_build"),
     "validate": ("datagen.shards.validate", "cmd_validate"),
     "audit": ("datagen.audit.report", "cmd_audit"),
@@ -63,6 +63,8 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("plan", help="print what a manifest would build, without building")
     s.add_argument("manifest")
+    s.add_argument("--list", metavar="FILE.parquet", default=None,
+                   help="write every planned pair (pair_id, split, shard, character, source/target clip and frame)")
 
     s = sub.add_parser("build", help="build the shards of a manifest")
     s.add_argument("manifest")
@@ -77,10 +79,17 @@ def _parser() -> argparse.ArgumentParser:
                    help="how long to wait for a shard another build is building (default: no limit)")
     s.add_argument("--no-lock", action="store_true",
                    help="take no shard locks (a file system without flock; only one build may write the folder)")
+    s.add_argument("--part", default=None, metavar="I/N",
+                   help="build only the plan's shards I, I+N, I+2N, ... (0 <= I < N: one element of a job array); "
+                        "the build that finds every shard complete writes index.json")
+    s.add_argument("--verify", action="store_true",
+                   help="re-hash complete shards (sha256 against their markers, --jobs threads) and rebuild those "
+                        "that differ (without it a shard is complete when its marker matches the file's stat)")
     s.add_argument("--quiet", action="store_true")
 
     s = sub.add_parser("validate", help="check shards against the schema and invariants")
     s.add_argument("dir")
+    s.add_argument("--jobs", type=int, default=1, help="threads hashing the shards (default 1)")
 
     s = sub.add_parser("audit", help="alpha-wrap defect audit of shards or a manifest")
     s.add_argument("source", help="SHARD_DIR or MANIFEST")

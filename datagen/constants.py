@@ -28,6 +28,12 @@ COST_PAIR_SECONDS = 0.057     # target skin 0.002 + outer sample 0.024 + target 
 COST_EVAL_SECONDS = 0.28      # ground truth per pair with [eval] on (bench/eval.py, Xbot)
 COST_MACHINE = "bench/pair.py and bench/eval.py on one core of a 2-core x86_64 machine (Xbot, 49k faces)"
 
+# --- bytes estimate of `datagen plan` (plan/cli.py): stored bytes / raw bytes per column, measured
+# on real shards (zstd level 1, byte-stream split; bench/scale.py checks the estimate against builds)
+ESTIMATE_JOINTS = 67      # joints per character assumed (Mixamo's 65-67)
+STRING_BYTES = 40         # raw bytes of one string value (ids, names)
+STORED_FRACTION: dict[str, float] = {}
+
 # --- loaders --------------------------------------------------------------------------------
 MAX_INFLUENCES = 8        # dense top-N skin influences kept per vertex
 WEIGHT_SUM_TOLERANCE = 0.01   # rows whose weight sum is off by more than this are counted

@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from .assets.motion import Pose
-from .manifest import PoseRef, SourceSpec, derive_rng
+from .manifest import derive_rng
+from .plan import PoseRef, SourceSpec
 
 
 def source_rng(seed: int, split: str, source_id: str) -> np.random.Generator:
@@ -60,12 +61,13 @@ class ShardInputs:
         self._poses: dict[tuple[str, str], tuple[list[int], Pose]] = {}
 
     def character(self, cid: str):
-        """The loaded character ``cid`` (cached; a load error is cached and raised again)."""
+        """The loaded character ``cid`` (kept; a load error is kept and raised again), read through
+        the machine's cache (``load_character(cache=True)``: a build's other shards skip the parse)."""
         from .assets.loader import load_character
 
         if cid not in self.characters:
             try:
-                self.characters[cid] = load_character(self.paths_c[cid], strict=self.strict)
+                self.characters[cid] = load_character(self.paths_c[cid], strict=self.strict, cache=True)
             except Exception as e:
                 self.characters[cid] = e
         c = self.characters[cid]
@@ -75,12 +77,14 @@ class ShardInputs:
 
     def skinner(self, cid: str, method: str):
         """The ``pair.Skinner`` of character ``cid`` with ``method`` ("lbs" / "dqs"), built once:
-        its sparse operator depends on the mesh only, not on the pose."""
+        its sparse operator depends on the mesh only, not on the pose; its bind-pose work (hidden
+        faces, closed parts, simplified wrap input) goes through the machine's cache
+        (``Skinner(cache=True)``), so it is computed once per machine, not once per shard."""
         from .pair import Skinner
 
         key = (cid, method)
         if key not in self.skinners:
-            self.skinners[key] = Skinner(self.character(cid), method)
+            self.skinners[key] = Skinner(self.character(cid), method, cache=True)
         return self.skinners[key]
 
     def pose(self, cid: str, ref: PoseRef, rng: np.random.Generator) -> Pose:

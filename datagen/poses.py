@@ -56,23 +56,6 @@ def identity_pose(n_joints: int, n_poses: int = 1) -> Pose:
     return Pose(rot, np.zeros((n_poses, 3)))
 
 
-def select_frames(n_frames: int, count: int, stride: int, start: int, rng: np.random.Generator,
-                  mode: str = "stride") -> np.ndarray:
-    """Frame indices of a clip.
-
-    ``mode="stride"``: ``count`` frames ``start, start + stride, ...`` (the test protocol: 4
-    frames at stride 30), truncated at the clip end. ``mode="random"``: ``count`` distinct frames
-    drawn uniformly. Returns (m,) int64, m <= count.
-    """
-    if n_frames <= 0:
-        return np.zeros(0, np.int64)
-    if mode == "stride":
-        return np.arange(start, n_frames, max(stride, 1), dtype=np.int64)[:count]
-    if mode == "random":
-        return np.sort(rng.choice(n_frames, size=min(count, n_frames), replace=False)).astype(np.int64)
-    raise ValueError(f"frame mode must be 'stride' or 'random', got {mode!r}")
-
-
 def hand_chains(joint_names: list[str]) -> dict[str, dict[str, list[int]]]:
     """Mixamo-style finger chains: {"left"|"right": {finger: [joint1, joint2, joint3]}} (complete chains only)."""
     found: dict[tuple[str, str], dict[int, int]] = {}

@@ -277,7 +277,8 @@ def test_audit_of_built_shards_matches_the_manifest_audit(tiny, tmp_path, monkey
     from datagen.audit.report import cmd_audit
     from datagen.errors import ConfigError
     from datagen.executors.base import build
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     monkeypatch.setenv("DATAGEN_CACHE", str(tiny["root"] / "cache"))
     shards = tmp_path / "shards"
@@ -399,7 +400,8 @@ def test_show_page_renders_and_toggles_each_layer(tmp_path, monkeypatch):
 def test_stress_manifest_builds_exactly_its_pairs(tiny, monkeypatch, tmp_path):
     """The resolved manifest loads and plans exactly the chosen pairs, with the same ids."""
     from datagen.audit.report import cmd_select_stress
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     monkeypatch.setenv("DATAGEN_CACHE", str(tiny["root"] / "cache"))
     out = tiny["root"] / "out" / "stress2.toml"

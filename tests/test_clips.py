@@ -349,7 +349,7 @@ def test_retargeting_an_own_clip_reproduces_it():
 def test_finger_augmentation_on_an_own_clip_starts_from_the_bind_fingers():
     """ShardInputs: an own clip's pose with finger augmentation keeps the clip elsewhere."""
     from datagen.inputs import ShardInputs
-    from datagen.manifest import PoseRef, SourceSpec
+    from datagen.plan import PoseRef, SourceSpec
 
     path = realdata_file("Xbot.glb")
     ref = PoseRef("Xbot.glb#walk", 7)
@@ -400,7 +400,8 @@ def test_characters_listed_with_clips_in_inspect():
 def _manifest(tmp_path, body: str):
     p = tmp_path / "m.toml"
     p.write_text(body + "\n[geometry]\nn_points = 512\nn_anchors = 64\nn_completion = 32\n")
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     return make_plan(load_manifest(p))
 

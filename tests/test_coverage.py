@@ -10,7 +10,8 @@ import pytest
 
 from datagen.errors import RetargetError
 from datagen.inputs import ShardInputs, pair_rng, source_rng
-from datagen.manifest import load_manifest, make_plan
+from datagen.manifest import load_manifest
+from datagen.plan import make_plan
 from datagen.pair import PairParams, make_pair, make_source
 
 from conftest import CHARACTERS, MOTIONS

@@ -268,7 +268,8 @@ def test_xbot_realdata_pair_targets_on_outer_surface():
     from datagen.geometry.correspond import MeshQuery
     from datagen.geometry.sampling import face_areas_normals
     from datagen.inputs import ShardInputs, pair_rng, source_rng
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     from conftest import ROOT
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from datagen.errors import ConfigError
-from datagen.manifest import derive_rng, load_manifest, make_plan
+from datagen.manifest import derive_rng, load_manifest
+from datagen.plan import make_plan
 
 BASE = """
 [characters]
@@ -118,7 +119,7 @@ def test_plan_prints_a_core_hour_estimate(tmp_path, monkeypatch, capsys):
     from argparse import Namespace
 
     from datagen import constants
-    from datagen.manifest import cmd_plan, estimate_core_hours
+    from datagen.plan.cli import cmd_plan, estimate_core_hours
 
     monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
     p = write(tmp_path, BASE)

@@ -9,7 +9,7 @@ from datagen.assets.procedural import generate_character, hand_frame
 from datagen.geometry.cylinders import bone_tails
 from datagen.geometry.skinning import character_pose_globals
 from datagen.poses import (FLEX_RANGES, apply_finger_pose, apply_twist, finger_pose, flexion_angles, hand_chains,
-                           hand_frames, identity_pose, select_frames, twist_pose)
+                           hand_frames, identity_pose, twist_pose)
 
 
 @pytest.fixture(scope="module")
@@ -82,12 +82,3 @@ def test_hand_chains_need_mixamo_style_names():
     names = [f"mixamorig7:LeftHand{f}{i}" for f in ("Index", "Pinky") for i in (1, 2, 3)]
     assert hand_chains(names) == {"left": {"index": [0, 1, 2], "pinky": [3, 4, 5]}}
 
-
-def test_select_frames():
-    rng = np.random.default_rng(0)
-    assert select_frames(100, 4, 30, 0, rng).tolist() == [0, 30, 60, 90]
-    assert select_frames(70, 4, 30, 5, rng).tolist() == [5, 35, 65]
-    r = select_frames(10, 4, 0, 0, rng, mode="random")
-    assert len(set(r.tolist())) == 4 and r.max() < 10
-    with pytest.raises(ValueError, match="frame mode"):
-        select_frames(10, 4, 1, 0, rng, mode="every")

@@ -507,7 +507,8 @@ def _log(msg: str) -> None:
 
 def load_build(shard_dir: Path):
     """(plan, build dict) of a shard folder from its ``build.json``; errors name what is wrong."""
-    from ..manifest import load_manifest, make_plan
+    from ..manifest import load_manifest
+    from ..plan import make_plan
 
     bj = shard_dir / BUILD_JSON
     if not bj.is_file():
@@ -527,7 +528,8 @@ def load_build(shard_dir: Path):
 
 def cmd_audit(args) -> int:
     """``datagen audit SHARD_DIR|MANIFEST --out DIR``."""
-    from ..manifest import load_manifest, make_plan
+    from ..manifest import load_manifest
+    from ..plan import make_plan
 
     src = Path(args.source)
     t0 = time.perf_counter()
@@ -632,7 +634,8 @@ def stress_manifest_text(manifest, chosen: list[dict], out_path: Path, count: in
 
 def cmd_select_stress(args) -> int:
     """``datagen select-stress MANIFEST --count K -o OUT.toml``."""
-    from ..manifest import load_manifest, make_plan
+    from ..manifest import load_manifest
+    from ..plan import make_plan
 
     if args.count < 1:
         raise ConfigError(f"--count must be >= 1, got {args.count}")

@@ -171,7 +171,8 @@ def baseline_meshes(plan, shard_name: str, pair_ids: set[str], kind: str) -> dic
 
 def stress_ids(path: str) -> set[str]:
     """Pair ids of a stress manifest (its explicit list, else what it enumerates)."""
-    from ..manifest import load_manifest, make_plan
+    from ..manifest import load_manifest
+    from ..plan import make_plan
 
     m = load_manifest(path)
     if m.pairs["explicit"] is not None:

@@ -3,8 +3,13 @@
 Atomicity: every file goes to a temporary name in its own directory (``.NAME.tmp-<pid>``), is
 fsynced, then ``os.replace``d onto its final name (and the directory fsynced), so a reader never
 sees a truncated ``.parquet``. Order for one shard: parquet (rename) -> ``<shard>.done.json``
-marker (rename: sha256, rows, the task hash the shard was built from, its failed pairs);
-``index.json`` is written last, after every shard of the run.
+marker (rename: sha256, rows, the task hash the shard was built from, its failed pairs, and the
+file's identity after its rename); ``index.json`` is written last, after every shard of the run.
+
+Completion is decided from the marker alone (``valid_marker``): a shard is complete when its marker
+names the current schema version and task hash and ``os.stat`` of the file still shows the
+recorded identity (inode, size, mtime in ns), so a rerun of a complete build reads no shard byte;
+``verify=True`` (``datagen build --verify``) also re-hashes the file against the marker's sha256.
 
 Determinism: the same records and ``SchemaMeta`` give the same bytes (no timestamps in Parquet
 footers; ``created_by`` names the pyarrow version, so bytes are stable per pyarrow version).
@@ -16,6 +21,7 @@ import hashlib
 import json
 import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import NamedTuple
@@ -36,6 +42,12 @@ FAILURES_NAME = "failures.parquet"
 #: so that neither ``<split>/*.parquet`` nor ``*/*.parquet`` (the globs datasets, polars and
 #: DuckDB users type) takes it for data
 FAILURES_PATH = f"meta/failures/{FAILURES_NAME}"
+
+#: ``os.stat`` fields a marker records of its shard; the last three must match for the shard to be
+#: complete. ``st_dev`` is recorded for diagnosis only: hosts that mount one shared file system
+#: (NFS, Lustre) each number it differently, and the path already names the file system.
+IDENTITY_FIELDS = ("st_dev", "st_ino", "st_size", "st_mtime_ns")
+COMPARED_IDENTITY = ("st_ino", "st_size", "st_mtime_ns")
 
 _TMP_RE = re.compile(r"^\..+\.tmp-\d+$")
 #: a shard's path inside the output folder: ``<split>/shard-<12 hex>.parquet`` (a plan's shards,
@@ -58,6 +70,7 @@ class ShardInfo(NamedTuple):
     sha256: str
     path: Path
     task_hash: str = ""  # what the shard was built from ("" when not built from a task)
+    identity: dict | None = None  # file_identity(path) just after its rename (None: not taken)
 
 
 def shard_name(i: int) -> str:
@@ -112,6 +125,30 @@ def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
         while block := f.read(chunk):
             h.update(block)
     return h.hexdigest()
+
+
+def sha256_files(paths: list[Path], jobs: int = 1) -> list[str | None]:
+    """sha256 of every file of ``paths`` (None for one that cannot be read), hashed by ``jobs``
+    threads (hashlib and file reads release the GIL)."""
+    if jobs < 1:
+        raise ValueError(f"jobs={jobs!r}: expected an integer >= 1")
+
+    def one(p: Path) -> str | None:
+        try:
+            return sha256_file(p)
+        except OSError:
+            return None
+
+    if jobs == 1 or len(paths) < 2:
+        return [one(p) for p in paths]
+    with ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="sha256") as pool:
+        return list(pool.map(one, paths))
+
+
+def file_identity(path: str | os.PathLike) -> dict:
+    """``IDENTITY_FIELDS`` of ``os.stat(path)``: what a marker records of its shard."""
+    st = os.stat(path)
+    return {k: getattr(st, k) for k in IDENTITY_FIELDS}
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -188,6 +225,7 @@ def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int, task
             )
             info = ShardInfo(table.num_rows, tmp.stat().st_size, sha256_file(tmp), path, task_hash)
             _commit(tmp, path)
+            info = info._replace(identity=file_identity(path))
     finally:
         tmp.unlink(missing_ok=True)
     return info
@@ -212,35 +250,55 @@ def marker_path(path: str | os.PathLike) -> Path:
     return path.with_name(path.name + MARKER_SUFFIX)
 
 
-def write_marker(path: str | os.PathLike, info: ShardInfo, failures: list[dict] = ()) -> Path:
-    """Write ``<shard>.done.json`` (sha256, rows, bytes, schema version, ``info.task_hash`` and the
-    shard's failed pairs, ``failures`` rows as in ``write_failures``) after the shard's rename."""
+def marker_body(path: str | os.PathLike, info: ShardInfo, failures: list[dict] = ()) -> dict:
+    """What ``write_marker`` writes for shard ``path``: sha256, rows, bytes, schema version,
+    ``info.task_hash``, the file's identity (``info.identity``, else the file's now) and the
+    shard's failed pairs (``failures`` rows as in ``write_failures``)."""
     path = Path(path)
-    body = {"shard": path.name, "rows": int(info.rows), "bytes": int(info.bytes), "sha256": info.sha256,
-            "schema_version": SCHEMA_VERSION, "task_hash": info.task_hash, "failures": list(failures)}
+    identity = info.identity if info.identity is not None else file_identity(path)
+    return {"shard": path.name, "rows": int(info.rows), "bytes": int(info.bytes), "sha256": info.sha256,
+            "schema_version": SCHEMA_VERSION, "task_hash": info.task_hash, "identity": identity,
+            "failures": list(failures)}
+
+
+def write_marker(path: str | os.PathLike, info: ShardInfo, failures: list[dict] = ()) -> Path:
+    """Write ``<shard>.done.json`` (``marker_body``) atomically, after the shard's rename: from
+    then on the shard is complete."""
     out = marker_path(path)
-    atomic_write_bytes(out, (json.dumps(body, sort_keys=True, indent=1) + "\n").encode())
+    atomic_write_bytes(out, (json.dumps(marker_body(path, info, failures), sort_keys=True, indent=1) + "\n").encode())
     return out
 
 
 def read_marker(path: str | os.PathLike) -> dict | None:
-    """The marker of shard ``path`` as a dict, None when missing or unreadable."""
+    """The marker of shard ``path`` as a dict, None when missing, unreadable or malformed."""
     try:
         body = json.loads(marker_path(path).read_text())
     except (OSError, ValueError):
         return None
-    keys = {"rows": int, "bytes": int, "sha256": str}
+    keys = {"rows": int, "bytes": int, "sha256": str, "identity": dict}
     if not isinstance(body, dict) or any(not isinstance(body.get(k), t) for k, t in keys.items()):
+        return None
+    if any(not isinstance(body["identity"].get(k), int) for k in COMPARED_IDENTITY):
         return None
     if not isinstance(body.setdefault("failures", []), list):
         return None
     return body
 
 
-def valid_marker(path: str | os.PathLike, task_hash: str | None = None) -> dict | None:
-    """The marker of shard ``path`` when the shard is complete (the marker exists, names the
-    current schema version and, if given, ``task_hash``, and the file's size and sha256, re-hashed
-    now, match it), else None."""
+def same_file(marker: dict, st: os.stat_result) -> bool:
+    """True when ``st`` (``os.stat`` of a shard) shows the file its ``marker`` recorded: the same
+    inode, size and mtime (see ``COMPARED_IDENTITY``)."""
+    return all(marker["identity"][k] == getattr(st, k) for k in COMPARED_IDENTITY)
+
+
+def valid_marker(path: str | os.PathLike, task_hash: str | None = None, verify: bool = False) -> dict | None:
+    """The marker of shard ``path`` when the shard is complete, else None (a missing shard too).
+
+    Complete: the marker parses, names the current schema version and, if given, ``task_hash``,
+    and ``os.stat`` of the file matches the identity it recorded (``same_file``: a file replaced,
+    rewritten or touched since is not complete); no byte of the shard is read. ``verify`` also
+    re-hashes the file against the marker's sha256 (what ``datagen build --verify`` does).
+    """
     path = Path(path)
     body = read_marker(path)
     if body is None or body.get("schema_version") != SCHEMA_VERSION:
@@ -248,15 +306,15 @@ def valid_marker(path: str | os.PathLike, task_hash: str | None = None) -> dict 
     if task_hash is not None and body.get("task_hash") != task_hash:
         return None
     try:
-        ok = path.stat().st_size == body["bytes"] and sha256_file(path) == body["sha256"]
+        ok = same_file(body, os.stat(path)) and (not verify or sha256_file(path) == body["sha256"])
     except OSError:
         return None
     return body if ok else None
 
 
-def marker_valid(path: str | os.PathLike) -> bool:
+def marker_valid(path: str | os.PathLike, verify: bool = False) -> bool:
     """True when shard ``path`` is complete (see ``valid_marker``)."""
-    return valid_marker(path) is not None
+    return valid_marker(path, verify=verify) is not None
 
 
 # --- index and failures -------------------------------------------------------------------
