@@ -29,10 +29,18 @@ COST_EVAL_SECONDS = 0.28      # ground truth per pair with [eval] on (bench/eval
 COST_MACHINE = "bench/pair.py and bench/eval.py on one core of a 2-core x86_64 machine (Xbot, 49k faces)"
 
 # --- bytes estimate of `datagen plan` (plan/cli.py): stored bytes / raw bytes per column, measured
-# on real shards (zstd level 1, byte-stream split; bench/scale.py checks the estimate against builds)
+# on the shards of manifests/realdata.toml (Xbot, Soldier, Y_Bot, CesiumMan, delfem2: 1.81 MiB per
+# pair landed; zstd level 1, byte-stream split); the ground truth's by analogy with the point
+# columns. bench/scale.py checks the estimate against what a build writes.
 ESTIMATE_JOINTS = 67      # joints per character assumed (Mixamo's 65-67)
 STRING_BYTES = 40         # raw bytes of one string value (ids, names)
-STORED_FRACTION: dict[str, float] = {}
+STORED_FRACTION = {
+    "source_points": 0.74, "source_bone": 0.12, "anchor_idx": 0.31, "source_proj": 0.75, "target_proj": 0.75,
+    "target_anchors": 0.77, "target_points": 0.84, "completion_anchors": 0.93, "completion_dist": 0.65,
+    "bone_names": 0.03, "bone_parents": 0.13, "source_bones": 0.54, "target_bones": 0.54, "bone_radius": 0.49,
+    "bone_rigid": 0.30, "to_asset": 0.83, "eval_surface": 0.84, "eval_volume": 0.80, "eval_sdf": 0.75,
+    "eval_near": 0.77, "eval_near_sdf": 0.75,
+}
 
 # --- loaders --------------------------------------------------------------------------------
 MAX_INFLUENCES = 8        # dense top-N skin influences kept per vertex

@@ -489,7 +489,7 @@ source_frames = {{ mode = "stride", count = 2, stride = 9 }}
 """)
     assert len(plan.pairs()) == 2
     assert build(plan, tmp_path / "out") == 0
-    table = pq.read_table(tmp_path / "out" / "train" / "shard-00000.parquet")
+    table = pq.read_table(next((tmp_path / "out" / "train").glob("shard-*.parquet")))
     assert table.num_rows == 2 and set(table.column("source_motion").to_pylist()) == {"Fox.glb#Walk"}
 
 

@@ -228,6 +228,12 @@ def test_manifest_eval_section(tmp_path):
 
 
 # ------------------------------------------------------------------------------ shards and the scorer
+def only_shard(folder):
+    """The one shard file of a split folder."""
+    (path,) = sorted(folder.glob("shard-*.parquet"))
+    return path
+
+
 TINY = """
 [dataset]
 name = "evaltiny"
@@ -290,14 +296,14 @@ def test_shards_carry_ground_truth_only_where_asked_and_validate(built):
     from datagen.shards.validate import validate_dir
 
     assert validate_dir(built / "on") == []
-    test = pq.read_table(built / "on" / "test" / "shard-00000.parquet")
+    test = pq.read_table(only_shard(built / "on" / "test"))
     meta = schema_metadata(test.schema)
     assert meta["eval"] == {"surface": 50000, "volume": 20000, "near": 600, "surface_mode": "outer"}
     assert test.num_rows == 3
     for name, size in [("eval_surface", 300000), ("eval_volume", 60000), ("eval_sdf", 20000),
                        ("eval_inside", 20000), ("eval_near", 1800), ("eval_near_sdf", 600)]:
         assert test.schema.field(name).type.list_size == size
-    train = pq.read_schema(built / "on" / "train" / "shard-00000.parquet")
+    train = pq.read_schema(only_shard(built / "on" / "train"))
     assert "eval" not in schema_metadata(train) and not any(n.startswith("eval") for n in train.names)
 
 
@@ -308,7 +314,7 @@ def test_other_readers_read_the_ground_truth(built, tmp_path, monkeypatch):
 
     from datagen.reader import PairDataset
 
-    path = built / "on" / "test" / "shard-00000.parquet"
+    path = only_shard(built / "on" / "test")
     want = pq.read_table(path, columns=["eval_inside", "eval_sdf"]).to_pylist()
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
@@ -326,8 +332,8 @@ def test_other_readers_read_the_ground_truth(built, tmp_path, monkeypatch):
 def test_ground_truth_leaves_every_other_column_unchanged(built):
     from datagen.shards.schema import schema_metadata
 
-    on = pq.read_table(built / "on" / "test" / "shard-00000.parquet")
-    off = pq.read_table(built / "off" / "test" / "shard-00000.parquet")
+    on = pq.read_table(only_shard(built / "on" / "test"))
+    off = pq.read_table(only_shard(built / "off" / "test"))
     assert off.num_rows == 3 and on.select(off.column_names).equals(off)
     m_on, m_off = schema_metadata(on.schema), schema_metadata(off.schema)
     del m_on["eval"]
@@ -337,7 +343,7 @@ def test_ground_truth_leaves_every_other_column_unchanged(built):
 def test_validate_reports_bad_ground_truth(built, tmp_path):
     from datagen.shards.validate import validate_shard
 
-    table = pq.read_table(built / "on" / "test" / "shard-00000.parquet")
+    table = pq.read_table(only_shard(built / "on" / "test"))
     inside = table.column("eval_inside").combine_chunks()
     flags = inside.values.to_numpy(zero_copy_only=False).copy()
     flags[7] = not flags[7]  # row 0, point 7
@@ -363,8 +369,9 @@ def _targets(built) -> dict:
     from datagen.geometry.normalize import similarity_inverse
     from datagen.geometry.transforms import apply
 
-    rows = pq.read_table(built / "on" / "test" / "shard-00000.parquet", columns=["pair_id", "to_asset"]).to_pylist()
-    meshes = baseline_meshes(load_build(built / "on")[0], "test/shard-00000.parquet", {r["pair_id"] for r in rows},
+    rows = pq.read_table(only_shard(built / "on" / "test"), columns=["pair_id", "to_asset"]).to_pylist()
+    name = "test/" + only_shard(built / "on" / "test").name
+    meshes = baseline_meshes(load_build(built / "on")[0], name, {r["pair_id"] for r in rows},
                              "clean-target")
     return {r["pair_id"]: (apply(similarity_inverse(np.reshape(r["to_asset"], (4, 4))), meshes[r["pair_id"]][0]),
                            meshes[r["pair_id"]][1]) for r in rows}
@@ -394,9 +401,9 @@ def test_eval_cli_scores_lists_missing_and_records_failures(built, tmp_path):
     from datagen.cli import main as cli
     from datagen.eval.report import baseline_meshes, evaluate, safe_id
 
-    ids = pq.read_table(built / "on" / "test" / "shard-00000.parquet", columns=["pair_id"]).column(0).to_pylist()
+    ids = pq.read_table(only_shard(built / "on" / "test"), columns=["pair_id"]).column(0).to_pylist()
     plan, _ = load_build(built / "on")
-    meshes = baseline_meshes(plan, "test/shard-00000.parquet", set(ids), "clean-target")
+    meshes = baseline_meshes(plan, "test/" + only_shard(built / "on" / "test").name, set(ids), "clean-target")
     pred = tmp_path / "pred"
     pred.mkdir()
     trimesh.Trimesh(*meshes[ids[0]], process=False).export(pred / f"{safe_id(ids[0])}.ply")  # asset frame
@@ -433,9 +440,9 @@ def test_stress_manifest_builds_with_ground_truth_and_is_flagged(built, tmp_path
     assert doc["eval"]["splits"] == ["test"] and doc["eval"]["near"] == 600
     assert cli(["build", str(stress), "--out", str(tmp_path / "s"), "--quiet"]) == 0
     assert validate_dir(tmp_path / "s") == []
-    one = pq.read_table(tmp_path / "s" / "test" / "shard-00000.parquet").to_pylist()
+    one = pq.read_table(only_shard(tmp_path / "s" / "test")).to_pylist()
     assert len(one) == 1
-    full = {r["pair_id"]: r for r in pq.read_table(built / "on" / "test" / "shard-00000.parquet").to_pylist()}
+    full = {r["pair_id"]: r for r in pq.read_table(only_shard(built / "on" / "test")).to_pylist()}
     for col in ("eval_surface", "eval_volume", "eval_sdf", "eval_inside", "eval_near", "target_points"):
         assert one[0][col] == full[one[0]["pair_id"]][col]  # the same pair, the same bytes
     flagged = stress_ids(str(stress))
@@ -464,7 +471,7 @@ def test_test_full_manifest_builds_with_ground_truth_on_a_real_character(tmp_pat
     monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
     assert cli(["build", str(tmp_path / "m.toml"), "--out", str(tmp_path / "s"), "--quiet"]) == 0
     assert cli(["validate", str(tmp_path / "s")]) == 0
-    table = pq.read_table(tmp_path / "s" / "test" / "shard-00000.parquet", columns=["eval_surface", "eval_inside"])
+    table = pq.read_table(only_shard(tmp_path / "s" / "test"), columns=["eval_surface", "eval_inside"])
     assert table.num_rows == 1 and len(table.column("eval_surface")[0]) == 50000 * 6
     rows, _, _ = evaluate(tmp_path / "s", baseline="clean-target", n_worst=0)
     # F: 1 up to slivers of outer surface (inner parts poking through the body) far smaller than
