@@ -3,8 +3,8 @@
 The bench makes its own symlink farm: 10,000 character links (to one real or procedural GLB;
 ``plan`` reads no character file) and 20,000 BVH links with random names, round-robin over the
 real clips of ``../shared/realdata/motions`` (else the procedural ones), so every clip's header
-is opened and read. The manifest is ``manifests/train.toml``'s with ``sources_per_character = 3``
-(8 random frames per clip, 4 targets: ~1M pairs). Each plan runs in a fresh process (``datagen
+is opened and read. The manifest is ``manifests/train.toml`` (3 clips per character, 8 random frames
+per clip, 4 targets: ~1M pairs). Each plan runs in a fresh process (``datagen
 plan``, then ``--list``); wall time and the process's peak RSS (VmHWM) are reported.
 
 Growth: the same farm with 1 % more characters and clips (new random names, anywhere in the
@@ -72,7 +72,6 @@ def farm(root: Path, n_chars: int, n_clips: int, grow: float = 0.0, seed: int = 
                         f'globs = ["{root}/chars/*.glb"]')
     text = text.replace('globs = ["../data/motions/**/*.bvh", "../data/motions/**/*.fbx"]',
                         f'globs = ["{root}/motions/*.bvh"]')
-    text = text.replace("targets_per_source = 4", "targets_per_source = 4\nsources_per_character = 3", 1)
     (root / "m.toml").write_text(text)
     return root / "m.toml"
 
@@ -109,6 +108,30 @@ def rows(scratch: Path, n_chars: int = 10_000, n_clips: int = 20_000) -> list[st
         f"| {100 * g['kept']:.2f} % pair ids kept, {100 * g['same']:.2f} % shards unchanged | >= 98 %, >= 95 % "
         f"| {ok(g['kept'] >= 0.98 and g['same'] >= 0.95)} |",
     ]
+
+
+def estimate_rows(scratch: Path) -> list[str]:
+    """``datagen plan``'s bytes estimate against what a build of the same manifest writes:
+    ``manifests/realdata.toml`` when ``../shared/realdata`` is there, else the demo."""
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
+    from datagen.plan.cli import estimate_pair_bytes
+
+    manifest = ROOT / "manifests" / ("realdata.toml" if REALDATA.is_dir() else "demo.toml")
+    env = dict(os.environ, DATAGEN_CACHE=str(scratch / "cache"))
+    out = scratch / "estimate"
+    subprocess.run([sys.executable, "-m", "datagen.cli", "build", str(manifest), "--out", str(out), "--jobs", "2",
+                    "--quiet"], env=env, check=True, capture_output=True)
+    os.environ["DATAGEN_CACHE"] = env["DATAGEN_CACHE"]
+    m = load_manifest(manifest)
+    plan = make_plan(m)
+    want = sum(sh.n_pairs * estimate_pair_bytes(m.geometry, m.eval_for(sh.split)) for sh in plan.shards)
+    index = json.loads((out / "index.json").read_text())
+    got = sum(s["bytes"] for s in index["shards"])
+    err = want / got - 1
+    return [f"| bytes estimate of `datagen plan` vs a build of {manifest.name} ({index['rows']} pairs) "
+            f"| {want / 2**20:.1f} vs {got / 2**20:.1f} MiB ({err:+.1%}) | within 10 % "
+            f"| {'met' if abs(err) <= 0.10 else 'missed'} |"]
 
 
 def main() -> int:

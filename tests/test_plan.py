@@ -173,3 +173,35 @@ def test_plan_list_writes_every_pair(tmp_path, clip_files):
     want = [(p.pair_id, sh.name) for sh in plan.shards for p in (q for s in sh.sources for q in s.pairs)]
     assert [(r["pair_id"], r["shard"]) for r in table] == want
     assert {r["character"] for r in table} == set(plan.characters)
+
+
+def test_plan_list_equals_what_build_writes(tmp_path):
+    import pyarrow.parquet as pq
+
+    from datagen.cli import main
+
+    m = tmp_path / "m.toml"
+    m.write_text("""
+[characters]
+procedural = { count = 2, seed = 0 }
+[motions]
+procedural = true
+[pairs]
+targets_per_source = 2
+sources_per_character = 2
+source_frames = { mode = "random", count = 1 }
+[geometry]
+n_points = 512
+n_anchors = 64
+n_completion = 16
+wrap = false
+[shards]
+pairs_per_shard = 4
+""")
+    assert main(["plan", str(m), "--list", str(tmp_path / "pairs.parquet")]) == 0
+    assert main(["build", str(m), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    listed = sorted((r["shard"], r["pair_id"]) for r in pq.read_table(tmp_path / "pairs.parquet").to_pylist())
+    built = sorted((f.relative_to(tmp_path / "out").as_posix(), pid)
+                   for f in (tmp_path / "out").glob("*/shard-*.parquet")
+                   for pid in pq.read_table(f, columns=["pair_id"]).column(0).to_pylist())
+    assert listed == built and len({s for s, _ in built}) > 1
