@@ -1,6 +1,7 @@
 """Loader speed, side by side: full character load vs trimesh's mesh-only load, FBX load, BVH
-parse + FK vs the ``bvh`` PyPI package's parse alone, and animation clips (FBX take load +
-evaluation, glTF animation sampling) per frame against the BVH path (parse + FK per frame).
+parse + FK vs the ``bvh`` PyPI package's parse alone, animation clips (FBX take load +
+evaluation, glTF animation sampling) per frame against the BVH path (parse + FK per frame), and
+a Mixamo FBX download (Samba_Dancing.fbx) through the machine's clip cache, cold and warm.
 Writes the "load" section of RESULTS.md.
 
     python bench/load.py [--repeat 5]
@@ -10,9 +11,11 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import resource
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -81,7 +84,7 @@ def main() -> int:
                         f"{t['bvh'] / t['ours']:.1f}x faster (target >= 2x) |")
     else:
         rows.append("| BVH parse + FK | datagen.assets.bvh not available | - | - |")
-    clip_rows = clip_sampling(args.repeat)
+    clip_rows = clip_sampling(args.repeat) + "\n\n" + clip_cache(args.repeat)
     body = "\n".join(rows) + f"\n\nMedian of {args.repeat} alternating runs after one warm-up run each.\n\n" + clip_rows
     write_section("load", body, "python bench/load.py")
     return 0
@@ -139,6 +142,42 @@ def clip_sampling(repeat: int) -> str:
             "parse + FK of the whole file / frames. Xbot's idle is sampled at 300 fps (751 frames) so "
             "that its per-frame cost stands out of the file parse. The machine is shared by other "
             "sessions: compare ratios, not absolute times.\n\n" + "\n".join(rows))
+
+
+def clip_cache(repeat: int) -> str:
+    """Samba_Dancing.fbx (a Mixamo download: skin and one take) through the clip cache
+    (``clip_cache.load_samples``): cold (an empty cache: the listing and all the take's frames
+    decoded in one ufbx child, stored in blocks) and warm (the frames from their blocks), against
+    ``sample_clip`` of the same frames without the cache; CPU seconds (children included),
+    medians of alternating runs."""
+    from datagen import cache
+    from datagen.assets.clip_cache import load_samples
+    from datagen.assets.clips import sample_clip
+
+    path, clip = SHARED / "characters" / "Samba_Dancing.fbx", "mixamo.com"
+    frames = [0, 100, 200, 300, 400]
+    old = os.environ.get(cache.CACHE_ENV)
+    with tempfile.TemporaryDirectory(prefix="bench-clip-cache-") as tmp:
+        def cold():
+            os.environ[cache.CACHE_ENV] = tempfile.mkdtemp(dir=tmp)  # warm() then reads this one
+            cache._DIGESTS.clear()  # a fresh machine has not hashed the file either
+            load_samples(path, clip, frames)
+
+        try:
+            med = alternate({"cold": cold, "warm": lambda: load_samples(path, clip, frames),
+                             "uncached": lambda: sample_clip(path, clip, frames=frames)}, repeat, cpu_seconds)
+        finally:
+            if old is None:
+                os.environ.pop(cache.CACHE_ENV, None)
+            else:
+                os.environ[cache.CACHE_ENV] = old
+    rows = ["| Samba_Dancing.fbx#mixamo.com, 5 frames | CPU ms | vs sample_clip without the cache |", "|---|---|---|"]
+    for name, what in (("cold", "clip cache cold (empty: listing + the whole take decoded and stored)"),
+                       ("warm", "clip cache warm (frames from the cached blocks)"),
+                       ("uncached", "sample_clip, no cache (ufbx child per call)")):
+        rows.append(f"| {what} | {med[name] * 1e3:.1f} | {med[name] / med['uncached']:.2f}x |")
+    return (f"A Mixamo FBX download through the machine's clip cache, CPU seconds (children included), median of "
+            f"{repeat} alternating runs.\n\n" + "\n".join(rows))
 
 
 if __name__ == "__main__":

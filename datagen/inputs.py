@@ -116,9 +116,11 @@ class ShardInputs:
 
     def _clip_poses(self, c, mid: str, frames: list[int]) -> Pose:
         """Poses of clip ``mid`` at ``frames`` on character ``c``: BVH and other files' clips
-        retargeted, the character's own clips applied directly."""
-        from .assets.bvh import read_bvh
-        from .assets.clips import clip_motion, clip_pose, is_clip_file, sample_clip, split_clip_ref
+        retargeted, the character's own clips applied directly. Motions come from the machine's
+        clip cache (``clip_cache``: decoded once per machine) and retarget maps from the
+        retarget cache (``retarget.retarget_map``), bit-identical to decoding and mapping here."""
+        from .assets.clip_cache import load_bvh, load_samples
+        from .assets.clips import clip_motion, clip_pose, is_clip_file, split_clip_ref
         from .assets.retarget import retarget
 
         cfg = self.motions_cfg
@@ -127,13 +129,13 @@ class ShardInputs:
         if not is_clip_file(path):
             if mid not in self.motions:
                 with self.timer("load_motion"):
-                    self.motions[mid] = read_bvh(path)
+                    self.motions[mid] = load_bvh(path)
             with self.timer("retarget"):
                 return retarget(self.motions[mid], c, frames=frames, joint_map=joint_map, root=root)
         want = tuple(sorted(self.clip_frames[mid]))
         if (mid, want) not in self.motions:
             with self.timer("load_motion"):
-                self.motions[mid, want] = sample_clip(path, selector, frames=list(want), fps=cfg.get("fps"))
+                self.motions[mid, want] = load_samples(path, selector, list(want), cfg.get("fps"))
         samples = self.motions[mid, want]
         sub = np.searchsorted(want, frames)  # positions of the frames among the sampled ones
         with self.timer("retarget"):

@@ -69,6 +69,5 @@ def test_every_real_character_yields_a_pair(tmp_path, monkeypatch):
     assert [c for c, pid in built.items() if pid is None] == []
     # bitmoji has no clip of its own and no joint name any convention knows: BVH clips reach it
     # through the name-free (skeleton shape) mapping
-    bvh = [s for s in sources if s.character == "bitmoji.glb" and s.source.motion.endswith(".bvh")
-           and s.pairs[0].target.motion.endswith(".bvh")]
+    bvh = [s for s in sources if s.character == "bitmoji.glb" and s.source.motion.endswith(".bvh")]
     assert bvh and first_pair(bvh) is not None

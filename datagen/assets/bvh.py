@@ -16,15 +16,24 @@ Reading rules (checked against ``../shared/realdata/motions``):
   ``MAX_BVH_JOINT_FRAMES``. Every data line must hold exactly one frame. Any violation, a
   non-numeric or non-finite value, or a malformed hierarchy raises ``MotionError`` naming the
   file, the line and the reason. Nothing else escapes the reader.
+
+``bvh_frame_count`` answers ``read_bvh(path).n_frames`` from the file's head alone (the
+HIERARCHY and the three MOTION header lines, at most ``MAX_BVH_HEADER_BYTES``), with the same
+checks of the header (``_header``) and of the data size against the file size; it does not read
+the data lines, so a file whose data is bad gets its count here and its error from ``read_bvh``.
 """
 
 from __future__ import annotations
 
+import codecs
 import hashlib
+import itertools
+import math
 import os
 import re
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,6 +46,9 @@ from datagen.geometry.transforms import quat_to_matrix
 # A clip may hold at most this many (frame, joint) samples: the arrays are allocated from
 # the header, and frames x joints is not bounded by the file size alone (zero-channel joints).
 MAX_BVH_JOINT_FRAMES = 50_000_000
+# bvh_frame_count reads at most this much of a file to find the end of its MOTION header
+MAX_BVH_HEADER_BYTES = 16 << 20
+_HEAD_BLOCK = 1 << 14  # its first read; each further read doubles what it has
 
 _CHANNEL_NAMES = {f"{a}{kind}".lower(): f"{a}{kind}" for a in "XYZ" for kind in ("position", "rotation")}
 _TOKEN = re.compile(r"[{}]|[^\s{}]+")
@@ -83,13 +95,55 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
         raise MotionError(path, f"expected BVH text (str), got {type(text).__name__}")
     if "\n" not in text and "\r" in text:
         text = text.replace("\r", "\n")  # classic Mac line ends
+    head = _header(text, path, complete=True)
+    _check_data_size(head, len(text) - head.end, path)
+    values = _parse_frames(text[head.end:], head.frames, head.n_channels, path, head.body_line)  # (frames, n_ch)
+    rotations, translations = _channels_to_pose(values, head.offsets, head.channels)
+    return Motion(name=Path(path).stem, joint_names=head.names, parents=np.asarray(head.parents, dtype=np.int32),
+                  offsets=head.offsets, rotations=rotations, translations=translations,
+                  frame_time=float(head.frame_time), channels=head.channels, end_sites=head.end_sites,
+                  source=str(path))
+
+
+class _Header(NamedTuple):
+    """What a BVH file says before its data lines (``_header``).
+
+    names, parents, offsets (k, 3) float64, channels, end_sites: the hierarchy; frames, frame_time:
+    the MOTION header; end: where the data lines start (offset into the text); body_line: their
+    first line number.
+    """
+
+    names: list
+    parents: list
+    offsets: np.ndarray
+    channels: list
+    end_sites: dict
+    frames: int
+    frame_time: float
+    end: int
+    body_line: int
+
+    @property
+    def n_channels(self) -> int:
+        return sum(len(c) for c in self.channels)
+
+
+def _header(text: str, path: str, complete: bool) -> _Header | None:
+    """The HIERARCHY and MOTION header of BVH ``text`` (line ends already normalized), checked:
+    the frame count against ``MAX_BVH_FRAMES`` and, with the joints, ``MAX_BVH_JOINT_FRAMES``,
+    the frame time positive, channels present when there are frames. ``text`` is the whole file
+    when ``complete``, else a prefix of it: None then when the prefix ends before the header
+    does. Raises ``MotionError`` naming the line."""
     m = _MOTION_LINE.search(text)
-    if m is None:
-        raise MotionError(path, "no MOTION section (a line holding only 'MOTION')")
+    if m is None or (not complete and m.end() == len(text)):  # a prefix may end inside a longer line
+        if complete:
+            raise MotionError(path, "no MOTION section (a line holding only 'MOTION')")
+        return None
+    h = _MOTION_HEADER.match(text, m.start())
+    if not complete and (h is None or h.end() == len(text)):  # the Frame Time token may go on
+        return None
     head_lines = text.count("\n", 0, m.start())
     names, parents, offsets, channels, end_sites = _parse_hierarchy(text[: m.start()], path)
-
-    h = _MOTION_HEADER.match(text, m.start())
     if h is None:
         raise MotionError(path, f"line {head_lines + 1}: expected 'MOTION', 'Frames: N', "
                                 f"'Frame Time: T' on three lines")
@@ -99,23 +153,68 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
         raise MotionError(path, f"line {head_lines + 2}: Frames: {frames} is outside 0..{MAX_BVH_FRAMES}")
     if not frame_time > 0:
         raise MotionError(path, f"line {head_lines + 3}: Frame Time: {frame_time} must be positive")
-    body_line = text.count("\n", 0, h.end()) + 1  # line number of the first data line
-    n_ch = sum(len(c) for c in channels)
-    k = len(names)
-    if frames * k > MAX_BVH_JOINT_FRAMES:
-        raise MotionError(path, f"{frames} frames x {k} joints exceeds {MAX_BVH_JOINT_FRAMES} samples")
-    body = text[h.end():]
-    if frames and n_ch == 0:
+    head = _Header(names, parents, offsets, channels, end_sites, frames, frame_time, h.end(),
+                   text.count("\n", 0, h.end()) + 1)
+    if frames * len(names) > MAX_BVH_JOINT_FRAMES:
+        raise MotionError(path, f"{frames} frames x {len(names)} joints exceeds {MAX_BVH_JOINT_FRAMES} samples")
+    if frames and head.n_channels == 0:
         raise MotionError(path, f"the hierarchy has no channels but Frames: {frames}")
-    if frames * n_ch * 2 - 1 > len(body):  # each value takes a digit and a separator at least
-        raise MotionError(path, f"Frames: {frames} with {n_ch} channels needs at least "
-                                f"{frames * n_ch * 2 - 1} bytes of data, the file has {len(body)}")
-    values = _parse_frames(body, frames, n_ch, path, body_line)  # (frames, n_ch)
-    rotations, translations = _channels_to_pose(values, offsets, channels)
-    return Motion(name=Path(path).stem, joint_names=names, parents=np.asarray(parents, dtype=np.int32),
-                  offsets=offsets, rotations=rotations, translations=translations,
-                  frame_time=float(frame_time), channels=channels, end_sites=end_sites,
-                  source=str(path))
+    return head
+
+
+def _check_data_size(head: _Header, body_len: int, path: str) -> None:
+    """``MotionError`` when ``body_len`` characters after the header cannot hold the frames:
+    each value takes a digit and a separator at least."""
+    need = head.frames * head.n_channels * 2 - 1
+    if need > body_len:
+        raise MotionError(path, f"Frames: {head.frames} with {head.n_channels} channels needs at least "
+                                f"{need} bytes of data, the file has {body_len}")
+
+
+def bvh_frame_count(path: str | os.PathLike) -> int:
+    """``read_bvh(path).n_frames`` from the file's head: the HIERARCHY and MOTION header are read
+    and checked as ``read_bvh`` checks them, and the data size against the file size; the data
+    lines are not read. Reads doubling blocks until the header ends, at most
+    ``MAX_BVH_HEADER_BYTES``; a file with no line feed yet is read on, since only its end tells
+    classic Mac line ends (``read_bvh`` turns them into line feeds) from a line feed further on.
+    Raises ``MotionError`` naming the file and the reason.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_ASSET_BYTES:
+            raise MotionError(path, f"file is {size} bytes, more than the {MAX_ASSET_BYTES} allowed")
+        with open(path, "rb") as f:
+            data = b""
+            while True:
+                want = min(max(len(data), _HEAD_BLOCK), MAX_BVH_HEADER_BYTES - len(data))
+                block = f.read(want) if want > 0 else b""
+                data += block
+                complete = len(data) >= size or (not block and want > 0)
+                text, encoding = _decode_prefix(data, complete)
+                if "\n" in text:
+                    head = _header(text, str(path), complete)
+                elif complete:
+                    head = _header(text.replace("\r", "\n"), str(path), True)
+                else:
+                    head = None
+                if head is not None:
+                    _check_data_size(head, size - len(text[:head.end].encode(encoding)), str(path))
+                    return head.frames
+                if want <= 0:
+                    raise MotionError(path, f"no complete MOTION header (MOTION, Frames, Frame Time lines) in the "
+                                            f"first {MAX_BVH_HEADER_BYTES} bytes")
+    except OSError as e:
+        raise MotionError(path, f"cannot read: {e.strerror or e}") from None
+
+
+def _decode_prefix(data: bytes, complete: bool) -> tuple[str, str]:
+    """(text, encoding) of the first bytes of a file, decoded as ``read_bvh`` decodes the whole:
+    UTF-8, else Latin-1 (a multi-byte character cut by the end of a prefix is left out)."""
+    try:
+        return codecs.utf_8_decode(data, "strict", complete)[0], "utf-8"
+    except UnicodeDecodeError:
+        return data.decode("latin-1"), "latin-1"
 
 
 def _parse_int(tok: str, path: str, line: int, what: str) -> int:
@@ -138,35 +237,28 @@ def _parse_hierarchy(head: str, path: str):
 
     Iterative (an explicit stack), so deeply nested input cannot exhaust Python's recursion.
     """
-    tokens = [(t.group(), t.start()) for t in _TOKEN.finditer(head)]
-    line_starts = np.flatnonzero(np.frombuffer(head.encode("utf-8", "replace"), np.uint8) == 10) \
-        if head.isascii() else None
-
-    def line_of(pos: int) -> int:
-        if line_starts is not None:
-            return int(np.searchsorted(line_starts, pos)) + 1
-        return head.count("\n", 0, pos) + 1
-
+    tokens = _TOKEN.findall(head)  # their positions are looked up only to name a bad one's line
     i = 0
 
     def fail(reason: str, at: int | None = None):
         at = i if at is None else at
-        where = line_of(tokens[at][1]) if at < len(tokens) else line_of(len(head))
-        raise MotionError(path, f"line {where}: {reason}")
+        pos = next(itertools.islice(_TOKEN.finditer(head), at, None)).start() if at < len(tokens) else len(head)
+        line = head.count("\n", 0, pos) + 1
+        raise MotionError(path, f"line {line}: {reason}")
 
     def take() -> str:
         nonlocal i
         if i >= len(tokens):
             fail("unexpected end of the HIERARCHY block")
         i += 1
-        return tokens[i - 1][0]
+        return tokens[i - 1]
 
     def number(what: str) -> float:
         tok = take()
         if not _NUMBER.match(tok):
             fail(f"{what}: {tok!r} is not a number", i - 1)
         v = float(tok)
-        if not np.isfinite(v):
+        if not math.isfinite(v):
             fail(f"{what}: {tok!r} is not finite", i - 1)
         return v
 
@@ -183,7 +275,7 @@ def _parse_hierarchy(head: str, path: str):
             fail(f"{keyword} without a name", i - 1)
         return " ".join(parts)
 
-    if not tokens or tokens[0][0] != "HIERARCHY":
+    if not tokens or tokens[0] != "HIERARCHY":
         fail("the file must start with HIERARCHY", 0)
     i = 1
     names: list[str] = []
@@ -257,7 +349,8 @@ def _parse_hierarchy(head: str, path: str):
         else:
             fail(f"unexpected {tok!r}, expected ROOT, JOINT, OFFSET, CHANNELS, End Site or '}}'", i - 1)
     if stack:
-        raise MotionError(path, f"line {line_of(len(head))}: joint {names[stack[-1]]!r} is not closed "
+        line = head.count("\n") + 1
+        raise MotionError(path, f"line {line}: joint {names[stack[-1]]!r} is not closed "
                                 f"before MOTION")
     if not names:
         raise MotionError(path, "HIERARCHY has no ROOT joint")

@@ -41,6 +41,10 @@ Untrusted input: accessor types and counts are checked (``gltf.read_accessor`` c
 key times must be finite and non-decreasing, values finite, rotation keys nonzero, a node and
 path are animated once per animation, CUBICSPLINE has 3 outputs per key and 2 keys or more; a
 clip longer than ``MAX_CLIP_FRAMES`` frames at its sampling rate is refused.
+
+The machine's clip cache (``clip_cache``) keeps each file's listing and its clips' samples; a
+miss decodes ``decode_frames``: a whole clip up to ``CLIP_DECODE_ALL`` joint-frames, else the
+``CLIP_BLOCK_FRAMES``-frame blocks it was asked for. ``list_clips`` answers the planner from it.
 """
 
 from __future__ import annotations
@@ -68,6 +72,8 @@ CLIP_EXTENSIONS = (".glb", ".gltf", ".fbx")
 _TRS = {"translation": 3, "rotation": 4, "scale": 3}
 _INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")
 _INTEGER = re.compile(r"[0-9]+")
+CLIP_BLOCK_FRAMES = 64        # frames per block of a clip's cached samples
+CLIP_DECODE_ALL = 1_000_000   # joint-frames (~128 MB of transforms) up to which a miss decodes the whole clip
 
 
 # --- what a file holds -------------------------------------------------------------------------
@@ -289,8 +295,38 @@ def sample_clip(path: str | os.PathLike, selector: str | None = None, frames=Non
         if not np.all(np.isfinite(times)):
             raise ValueError(f"times must be finite, got {times[:8].tolist()}")
     request = {"clip": selector, "frames": None if frames is None else frames.tolist(),
-               "times": None if times is None else times.tolist(), "fps": fps}
+               "times": None if times is None else times.tolist(), "fps": fps, "blocks": False}
     return _read(os.fspath(path), request)[1]
+
+
+def sample_blocks(path: str | os.PathLike, selector: str | None, frames, fps: float | None = None
+                  ) -> tuple[ClipFile, ClipSamples]:
+    """The file's clips and the samples of clip ``selector`` at ``decode_frames`` of ``frames``
+    (m,) int (checked as ``sample_clip`` checks them): what the clip cache stores on a miss."""
+    frames = np.asarray(frames, dtype=np.int64).reshape(-1)
+    request = {"clip": selector, "frames": frames.tolist(), "times": None, "fps": fps, "blocks": True}
+    return _read(os.fspath(path), request)
+
+
+def decode_frames(n_frames: int, n_joints: int, frames) -> np.ndarray:
+    """Frames a clip cache miss decodes -> (m,) int64, increasing: all ``n_frames`` when
+    ``n_frames * n_joints <= CLIP_DECODE_ALL``, else every frame of each ``CLIP_BLOCK_FRAMES``
+    block (``frame // CLIP_BLOCK_FRAMES``) that holds one of ``frames`` (m,) int."""
+    if n_frames * n_joints <= CLIP_DECODE_ALL:
+        return np.arange(n_frames, dtype=np.int64)
+    blocks = np.unique(np.asarray(frames, dtype=np.int64) // CLIP_BLOCK_FRAMES)
+    return np.concatenate([np.arange(b * CLIP_BLOCK_FRAMES, min((b + 1) * CLIP_BLOCK_FRAMES, n_frames))
+                           for b in blocks.tolist()] or [np.zeros(0, dtype=np.int64)])
+
+
+def list_clips(path: str | os.PathLike, fps: float | None = None) -> list[tuple[str, int]]:
+    """(ident, frames at ``fps``) of each clip of a .glb / .gltf / .fbx file that moves a node
+    (``ClipInfo.keys``), in file order, from the clip cache (decoded and stored on a miss).
+    Raises what ``read_clip_file`` raises for a bad file, and ``ClipInfo.n_frames``'s
+    ``MotionError`` for a clip past ``MAX_CLIP_FRAMES``."""
+    from .clip_cache import load_clip_file
+
+    return [(c.ident, c.n_frames(fps)) for c in load_clip_file(path).clips if c.keys]
 
 
 def _read(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None]:
@@ -306,11 +342,15 @@ def _read(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None
                                  f"{ext or 'extension-less'} ones")
 
 
-def _request_times(info: ClipInfo, request: dict) -> tuple[float, np.ndarray]:
+def _request_times(info: ClipInfo, request: dict, n_joints: int) -> tuple[float, np.ndarray]:
     fps = info.rate(request["fps"])
     if request["times"] is not None:
         return fps, np.asarray(request["times"], dtype=np.float64)
-    return fps, info.frame_times(np.asarray(request["frames"], dtype=np.int64), request["fps"])
+    frames = np.asarray(request["frames"], dtype=np.int64)
+    times = info.frame_times(frames, request["fps"])  # checks the frames
+    if not request["blocks"]:
+        return fps, times
+    return fps, info.frame_times(decode_frames(info.n_frames(request["fps"]), n_joints, frames), request["fps"])
 
 
 # --- glTF ------------------------------------------------------------------------------------------
@@ -351,7 +391,7 @@ def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples |
     if request is None:
         return file, None
     info = find_clip(infos, request["clip"], path)
-    fps, times = _request_times(info, request)
+    fps, times = _request_times(info, request, len(jnodes))
     channels = {(c.node, c.path): c for c in trs[info.index]}
     world = _world(local, parent, order, {i: _node_trs(nodes[i], local[i]) for i, _ in channels},
                    jnodes, (channels, times))
@@ -672,7 +712,7 @@ def _child_main(src: str, out: str, request_file: str) -> None:  # pragma: no co
         meta["clips"] = [{k: v for k, v in asdict(c).items() if k != "source"} for c in infos]
         if request is not None:
             info = find_clip(infos, request["clip"], src)
-            fps, times = _request_times(info, request)
+            fps, times = _request_times(info, request, len(jnodes))
             world = np.empty((len(times), len(jnodes), 4, 4))
             anim = stacks[info.index].anim
             keep.append(anim)

@@ -39,15 +39,27 @@ Motion transfer (``retarget``), in world space (clip and character are both Y up
 
 Rotations of scaled joints are taken from the polar part of ``bind_global`` (uniform scales,
 as in Mixamo's 0.01 armatures, are exact).
+
+Everything above that depends on the two skeletons alone (the mapping, the labels, the rest
+reference, the aims, the alignments ``A``, the size ratio) is a ``RetargetMap``
+(``build_map``); ``apply_map`` does the per-frame part. ``retarget_map`` caches maps per
+(character skeleton, clip skeleton): in the process (``MEMO_MAPS`` of them) and in the machine's
+cache (``datagen.cache``, kind ``"retarget"``), keyed by the two skeletons' names, parents and
+rest transforms, the joint map, the rest frame and the code (``map_key``). A map that read clip
+frame 0 (a degenerate zero pose, a zero pose the shape labels refused) or the character's skin
+(shape labels) is keyed by those too (``RetargetMap.frames_read``, ``active_read``). Retargeted
+poses are bit-identical with and without the cache: the cached arrays are the ones computed.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from datagen import cache
 from datagen.assets.bvh import chain_fk
 from datagen.assets.character import Character
 from datagen.assets.humanoid import CORE, GROUPS, Skeleton, find_humanoid
@@ -67,6 +79,14 @@ COLLINEAR_AIM_RATIO = 0.05
 # Two rests are one skeleton when their joint positions agree within this fraction of the extent
 # (after a translation and a uniform scale; float32 files round at about 1e-7).
 SAME_SKELETON_TOL = 1e-5
+# retarget maps kept in the process (the oldest is dropped first)
+MEMO_MAPS = 1024
+MAP_KIND = "retarget"
+MAP_MODULES = ("datagen.assets.retarget", "datagen.assets.humanoid", "datagen.assets.skeleton_maps",
+               "datagen.joint_names", "datagen.assets.bvh", "datagen.geometry.transforms",
+               "datagen.geometry.skinning")
+# RetargetMap.mode of a character joint
+UNMAPPED, KABSCH, SWING, END = 0, 1, 2, 3
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -80,6 +100,7 @@ class Labels:
     convention : the naming convention detected, or None.
     missing : ``humanoid.CORE`` names that neither names nor shape placed.
     reason : why the shape could not help (the skeleton is not a humanoid), when it was asked.
+    rests_read : how many of the rests ``find_humanoid`` looked at (0: the names were enough).
     """
 
     canonical: list[str | None]
@@ -87,6 +108,7 @@ class Labels:
     convention: str | None
     missing: tuple[str, ...]
     reason: str | None = None
+    rests_read: int = 0
 
 
 def humanoid_labels(names: Sequence[str], rests: Sequence[Skeleton] = ()) -> Labels:
@@ -103,10 +125,11 @@ def humanoid_labels(names: Sequence[str], rests: Sequence[Skeleton] = ()) -> Lab
     for j, c in enumerate(canonical):
         if c:
             placed.setdefault(c, j)
-    reason = None
+    reason, read = None, 0
     if rests and any(c not in placed for c in CORE):
         for rest in rests:
             found = find_humanoid(*rest, names=list(names))
+            read += 1
             if found.reason is None:
                 break
         reason = found.reason
@@ -117,18 +140,23 @@ def humanoid_labels(names: Sequence[str], rests: Sequence[Skeleton] = ()) -> Lab
             for c, j in shape.items():
                 if c not in placed:
                     canonical[j], by[j], placed[c] = c, "shape", j
-    return Labels(canonical, by, convention, tuple(c for c in CORE if c not in placed), reason)
+    return Labels(canonical, by, convention, tuple(c for c in CORE if c not in placed), reason, read)
 
 
 def character_rests(character: Character) -> list[Skeleton]:
     """The character's bind pose as the one rest ``humanoid_labels`` reads; joints that deform
     nothing (no weight on them or below them) do not count as chain ends."""
-    active = np.zeros(character.n_joints, dtype=bool)
-    active[np.unique(character.skin_joints[character.skin_weights > 0])] = True
     axis = character.up_axis.lstrip("+-").lower()
     up = np.zeros(3)
     up[_AXES.get(axis, 1)] = -1.0 if character.up_axis.startswith("-") else 1.0
-    return [Skeleton(np.asarray(character.parents), character.bind_global[:, :3, 3], up, active)]
+    return [Skeleton(np.asarray(character.parents), character.bind_global[:, :3, 3], up, active_joints(character))]
+
+
+def active_joints(character: Character) -> np.ndarray:
+    """(k,) bool: the joints some vertex has a positive weight on."""
+    active = np.zeros(character.n_joints, dtype=bool)
+    active[character.skin_joints[character.skin_weights > 0]] = True
+    return active
 
 
 def motion_rests(motion: Motion) -> list[Skeleton]:
@@ -211,9 +239,10 @@ def _map(source_names: Sequence[str], target_names: Sequence[str], user_map: Map
     return dict(sorted(result.items())), src, tgt
 
 
-def _mapping(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None) -> dict[int, int]:
-    """``map_joints`` of a clip onto a character with both rests; a ``RetargetError`` that says
-    what is missing when nothing maps."""
+def _mapping(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None
+             ) -> tuple[dict[int, int], Labels, Labels]:
+    """``map_joints`` of a clip onto a character with both rests, and the two skeletons' labels;
+    a ``RetargetError`` that says what is missing when nothing maps."""
     mapping, src, tgt = _map(motion.joint_names, character.joint_names, joint_map, motion_rests(motion),
                              character_rests(character))
     if not mapping:
@@ -223,7 +252,7 @@ def _mapping(motion: Motion, character: Character, joint_map: Mapping[str, str |
                             f"no joint of clip {motion.name!r} maps onto the character: "
                             f"{'; '.join(w for w in why if w) or 'the two skeletons share no labelled joint'}; "
                             f"pass a joint map")
-    return mapping
+    return mapping, src, tgt
 
 
 def _unlabelled(what: str, names: Sequence[str], labels: Labels) -> str:
@@ -352,7 +381,7 @@ def retarget(motion: Motion, character: Character, frames: Sequence[int] | np.nd
       scaled to the character).
     rest_frame : the clip's rest reference (None = auto, "zero", or a frame index).
     Returns ``Pose`` with rotations (p, k, 4) local deltas on the character's bind pose and
-    root_translation (p, 3) in the character's world.
+    root_translation (p, 3) in the character's world. The map comes from ``retarget_map``.
     """
     if root not in ("drop", "keep"):
         raise ConfigError(f"root must be 'drop' or 'keep', got {root!r}")
@@ -362,93 +391,320 @@ def retarget(motion: Motion, character: Character, frames: Sequence[int] | np.nd
     if idx.size and (not np.issubdtype(idx.dtype, np.integer) or idx.min() < 0 or idx.max() >= motion.n_frames):
         raise RetargetError(motion.source or motion.name,
                             f"frames must be integers in 0..{motion.n_frames - 1}, got {idx[:8].tolist()}")
-    mapping = _mapping(motion, character, joint_map)
+    return apply_map(retarget_map(motion, character, joint_map, rest_frame), motion, idx, root)
+
+
+@dataclass(slots=True, eq=False)
+class RetargetMap:
+    """What ``retarget`` derives from a character skeleton (k joints) and a clip skeleton (kc
+    joints) alone (``build_map``); ``apply_map`` adds the clip frames.
+
+    Attributes
+    ----------
+    parents : (k,) int64
+      The character's parents.
+    source : (k,) int64
+      The clip joint driving each character joint, -1 when unmapped.
+    mode : (k,) int8
+      ``UNMAPPED``; ``KABSCH`` (several non-collinear aims); ``SWING`` (one aim, or collinear
+      ones: the bone follows aim ``main``); ``END`` (no aim: the source's rotation delta).
+    aim_start : (k + 1,) int64
+      Joint ``j``'s aims are rows ``aim_start[j]:aim_start[j + 1]`` of the three arrays below.
+    aim_source : (m,) int64
+      Clip joint of each aim.
+    aim_dir : (m, 3) float64
+      Unit character bind bone towards each aim.
+    aim_weight : (m,) float64
+      Squared bind bone length (the Kabsch weights).
+    main : (k,) int64
+      A ``SWING`` joint's aim, counted from ``aim_start[j]`` (0 elsewhere).
+    align : (k, 3, 3) float64
+      Rest alignment ``A`` of ``SWING`` and ``END`` joints (identity elsewhere).
+    rest_r : (kc, 3, 3) float64
+      World rotations of the clip's rest reference.
+    base_r, bind_r, local_r : (k, 3, 3) float64
+      Polar rotations of ``character.base`` and ``bind_global``; bind local rotations.
+    top_source : int
+      Clip joint of the topmost mapped character joint (``root="keep"``).
+    ratio : float
+      Character / clip size (``size_ratio``).
+    frames_read : (f,) int64
+      Clip frames the map depends on (the rest reference's, or frame 0 when the shape labels
+      looked at it); empty when only the clip's skeleton matters.
+    active_read : bool
+      Whether the character's skin (``active_joints``, for its shape labels) mattered.
+    """
+
+    parents: np.ndarray
+    source: np.ndarray
+    mode: np.ndarray
+    aim_start: np.ndarray
+    aim_source: np.ndarray
+    aim_dir: np.ndarray
+    aim_weight: np.ndarray
+    main: np.ndarray
+    align: np.ndarray
+    rest_r: np.ndarray
+    base_r: np.ndarray
+    bind_r: np.ndarray
+    local_r: np.ndarray
+    top_source: int
+    ratio: float
+    frames_read: np.ndarray
+    active_read: bool
+
+    @property
+    def mapping(self) -> dict[int, int]:
+        """{character joint: clip joint} of the mapped joints."""
+        return {j: s for j, s in enumerate(self.source.tolist()) if s >= 0}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The map as named arrays (a cache entry)."""
+        return {f.name: np.asarray(getattr(self, f.name)) for f in fields(self)}
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> "RetargetMap":
+        return cls(**{**a, "top_source": int(a["top_source"]), "ratio": float(a["ratio"]),
+                      "active_read": bool(a["active_read"])})
+
+
+_MAP_SPEC = {"parents": ("i", (None,)), "source": ("i", (None,)), "mode": ("i", (None,)),
+             "aim_start": ("i", (None,)), "aim_source": ("i", (None,)), "aim_dir": ("f", (None, 3)),
+             "aim_weight": ("f", (None,)), "main": ("i", (None,)), "align": ("f", (None, 3, 3)),
+             "rest_r": ("f", (None, 3, 3)), "base_r": ("f", (None, 3, 3)), "bind_r": ("f", (None, 3, 3)),
+             "local_r": ("f", (None, 3, 3)), "top_source": ("i", ()), "ratio": ("f", ()),
+             "frames_read": ("i", (None,)), "active_read": ("b", ())}
+_DEPS_SPEC = {"frames_read": ("i", (None,)), "active_read": ("b", ())}
+
+
+def build_map(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None = None,
+              rest_frame: int | str | None = None) -> RetargetMap:
+    """The ``RetargetMap`` of ``motion``'s skeleton onto ``character``'s (no cache). Raises
+    ``RetargetError`` when no joint maps, ``ConfigError`` for a bad joint map or rest frame."""
+    mapping, src_labels, tgt_labels = _mapping(motion, character, joint_map)
     k = character.n_joints
     parents = np.asarray(character.parents)
     depth = joint_depths(parents)  # (k,); validates the order
     kids = _children(parents)
-
-    # clip: posed world frames of the selected frames, and the rest reference
-    clip_r, clip_p = chain_fk(motion.parents, motion.rotations[idx], motion.translations[idx])  # (t, kc, ...)
-    rest_r, rest_p, _ = clip_rest(motion, list(mapping.values()), rest_frame)
+    rest_r, rest_p, rule = clip_rest(motion, list(mapping.values()), rest_frame)
     bind_p = character.bind_global[:, :3, 3]  # (k, 3)
-    bind_r = _polar_rotation(character.bind_global)  # (k, 3, 3)
-    base_r = _polar_rotation(character.base)  # (k, 3, 3)
     _, bind_q, _ = bind_locals(character)
-    local_r = quat_to_matrix(bind_q)  # (k, 3, 3) bind local rotations
-
     ok = _bone_test(bind_p, rest_p, mapping)
 
-    t = len(idx)
-    world = np.empty((t, k, 3, 3))  # posed world rotations of the character
-    delta = np.empty((t, k, 3, 3))
-    align: dict[int, np.ndarray] = {}  # rest alignment A per mapped joint (3, 3)
+    source = np.full(k, -1, dtype=np.int64)
+    mode = np.full(k, UNMAPPED, dtype=np.int8)
+    main = np.zeros(k, dtype=np.int64)
+    align = np.broadcast_to(np.eye(3), (k, 3, 3)).copy()
+    aim_start, aim_source, aim_dir, aim_weight = [0], [], [], []
+    aligned: set[int] = set()
     len_c = len_s = 0.0
     for j in range(k):
-        p = parents[j]
-        parent_world = world[:, p] if p >= 0 else np.broadcast_to(base_r[j], (t, 3, 3))
-        if j not in mapping:
-            delta[:, j] = np.eye(3)
-            world[:, j] = parent_world @ local_r[j]
-            continue
-        s = mapping[j]
-        aims = _aims(j, kids, mapping, ok)
-        d_t = clip_r[:, s] @ rest_r[s].T  # (t, 3, 3) world delta of the source joint since rest
-        if aims:
-            src = [mapping[a] for a in aims]
-            db = _unit(bind_p[aims] - bind_p[j])  # (n, 3) character bind bones
-            dr = _unit(rest_p[src] - rest_p[s])  # (n, 3) clip rest bones
-            dc = _unit(clip_p[:, src] - clip_p[:, s, None])  # (t, n, 3) clip bones per frame
-            len_c += float(np.linalg.norm(bind_p[aims] - bind_p[j], axis=-1).sum())
-            len_s += float(np.linalg.norm(rest_p[src] - rest_p[s], axis=-1).sum())
-            if len(aims) > 1 and min(_spread(db), _spread(dr)) > COLLINEAR_AIM_RATIO:
+        if j in mapping:
+            s = source[j] = mapping[j]
+            aims = _aims(j, kids, mapping, ok)
+            if aims:
+                src = [mapping[a] for a in aims]
+                db = _unit(bind_p[aims] - bind_p[j])  # (n, 3) character bind bones
+                dr = _unit(rest_p[src] - rest_p[s])  # (n, 3) clip rest bones
+                len_c += float(np.linalg.norm(bind_p[aims] - bind_p[j], axis=-1).sum())
+                len_s += float(np.linalg.norm(rest_p[src] - rest_p[s], axis=-1).sum())
                 # weights: squared character bone lengths, so the fit minimizes position error
                 w = np.sum((bind_p[aims] - bind_p[j]) ** 2, axis=-1)  # (n,)
-                align[j] = kabsch(db, dr, w)
-                target = kabsch(np.broadcast_to(db, dc.shape), dc, w)  # (t, 3, 3)
+                if len(aims) > 1 and min(_spread(db), _spread(dr)) > COLLINEAR_AIM_RATIO:
+                    mode[j] = KABSCH
+                    align[j] = kabsch(db, dr, w)
+                else:
+                    mode[j] = SWING
+                    main[j] = int(np.argmax([_subtree_size(a, kids) for a in aims]))
+                    align[j] = quat_to_matrix(rotation_between(db[main[j]], dr[main[j]]))
+                aim_source += src
+                aim_dir.append(db)
+                aim_weight.append(w)
             else:
-                main = int(np.argmax([_subtree_size(a, kids) for a in aims]))
-                align[j] = quat_to_matrix(rotation_between(db[main], dr[main]))
-                pre = d_t @ align[j]  # (t, 3, 3)
-                swing = quat_to_matrix(rotation_between(pre @ db[main], dc[:, main]))  # (t, 3, 3)
-                target = swing @ pre
+                mode[j] = END
+                anc = parents[j]
+                while anc >= 0 and anc not in aligned:
+                    anc = parents[anc]
+                align[j] = align[anc] if anc >= 0 else np.eye(3)
+            aligned.add(j)
+        aim_start.append(len(aim_source))
+    top = min(mapping, key=lambda j: (depth[j], j))
+    frames_read = {0 if rest_frame is None else int(rest_frame)} if rule != "zero pose" else set()
+    if src_labels.rests_read > 1 or (src_labels.rests_read and src_labels.reason):  # zero pose refused: frame 0
+        frames_read.add(0)
+    return RetargetMap(
+        parents=parents.astype(np.int64), source=source, mode=mode, aim_start=np.asarray(aim_start, dtype=np.int64),
+        aim_source=np.asarray(aim_source, dtype=np.int64),
+        aim_dir=np.concatenate(aim_dir) if aim_dir else np.zeros((0, 3)),
+        aim_weight=np.concatenate(aim_weight) if aim_weight else np.zeros(0), main=main, align=align,
+        rest_r=rest_r, base_r=_polar_rotation(character.base), bind_r=_polar_rotation(character.bind_global),
+        local_r=quat_to_matrix(bind_q), top_source=int(mapping[top]), ratio=_ratio(len_c, len_s, bind_p, rest_p),
+        frames_read=np.asarray(sorted(frames_read), dtype=np.int64), active_read=tgt_labels.rests_read > 0)
+
+
+def apply_map(rmap: RetargetMap, motion: Motion, idx: np.ndarray, root: str = "drop") -> Pose:
+    """The poses of clip frames ``idx`` (t,) int (checked by the caller) on the map's character:
+    rotations (t, k, 4), root_translation (t, 3) (``retarget``).
+
+    The swings of all ``SWING`` joints are solved in one batch (``rotation_between`` and
+    ``quat_to_matrix`` work element by element, so batching changes no bit); an unmapped joint's
+    posed rotation is composed only when a mapped joint below it reads it."""
+    clip_r, clip_p = chain_fk(motion.parents, motion.rotations[idx], motion.translations[idx])  # (t, kc, ...)
+    rest_r, align, aim_dir, aim_weight = rmap.rest_r, rmap.align, rmap.aim_dir, rmap.aim_weight
+    base_r, bind_r, local_r = rmap.base_r, rmap.bind_r, rmap.local_r
+    starts, aim_source = rmap.aim_start.tolist(), rmap.aim_source
+    parents, source, modes, mains = (a.tolist() for a in (rmap.parents, rmap.source, rmap.mode, rmap.main))
+    t, k = len(idx), len(parents)
+    pre, bone, clip_bone = {}, [], []  # SWING joints: D_t @ A, and the bone directions to swing between
+    for j in (j for j in range(k) if modes[j] == SWING):
+        s, a0, a1 = source[j], starts[j], starts[j + 1]
+        d_t = clip_r[:, s] @ rest_r[s].T  # (t, 3, 3) world delta of the source joint since rest
+        dc = _unit(clip_p[:, aim_source[a0:a1]] - clip_p[:, s, None])  # (t, n, 3) clip bones per frame
+        pre[j] = d_t @ align[j]  # (t, 3, 3)
+        bone.append(pre[j] @ aim_dir[a0 + mains[j]])
+        clip_bone.append(dc[:, mains[j]])
+    swings = dict(zip(pre, quat_to_matrix(rotation_between(np.array(bone), np.array(clip_bone))))) if pre else {}
+    feeds = _feeds(parents, modes)
+    world = np.empty((t, k, 3, 3))  # posed world rotations of the character (where read)
+    delta = np.empty((t, k, 3, 3))
+    delta[:, [j for j in range(k) if modes[j] == UNMAPPED]] = np.eye(3)
+    for j, (p, s, mode) in enumerate(zip(parents, source, modes)):
+        if mode == UNMAPPED and not feeds[j]:
+            continue
+        parent_world = world[:, p] if p >= 0 else np.broadcast_to(base_r[j], (t, 3, 3))
+        if mode == UNMAPPED:
+            world[:, j] = parent_world @ local_r[j]
+            continue
+        if mode == KABSCH:
+            a0, a1 = starts[j], starts[j + 1]
+            dc = _unit(clip_p[:, aim_source[a0:a1]] - clip_p[:, s, None])  # (t, n, 3) clip bones per frame
+            target = kabsch(np.broadcast_to(aim_dir[a0:a1], dc.shape), dc, aim_weight[a0:a1])  # (t, 3, 3)
+        elif mode == SWING:
+            target = swings[j] @ pre[j]
         else:
-            anc = p
-            while anc >= 0 and anc not in align:
-                anc = parents[anc]
-            align[j] = align[anc] if anc >= 0 else np.eye(3)
-            target = d_t @ align[j]
+            target = clip_r[:, s] @ rest_r[s].T @ align[j]  # D_t @ A
         world[:, j] = target @ bind_r[j]
         # local delta: world_j = parent_world @ local_j @ delta_j
         delta[:, j] = local_r[j].T @ np.swapaxes(parent_world, -1, -2) @ world[:, j]
 
     root_t = np.zeros((t, 3))
     if root == "keep":
-        top = min(mapping, key=lambda j: (depth[j], j))
-        s = mapping[top]
+        s = rmap.top_source
         _, p0 = chain_fk(motion.parents, motion.rotations[:1], motion.translations[:1])
-        ratio = _ratio(len_c, len_s, bind_p, rest_p)
-        root_t = (clip_p[:, s] - p0[0, s]) * ratio  # (t, 3) clip world axes == character world axes
+        root_t = (clip_p[:, s] - p0[0, s]) * rmap.ratio  # (t, 3) clip world axes == character world axes
     with np.errstate(divide="ignore", invalid="ignore"):  # matrix_to_quat's unused branches
         rotations = matrix_to_quat(delta)
     return Pose(rotations=rotations, root_translation=root_t)
+
+
+def _feeds(parents: list[int], modes: list[int]) -> list[bool]:
+    """Per joint: whether a mapped joint lies below it (its posed rotation is read)."""
+    below = [False] * len(parents)
+    for j in range(len(parents) - 1, -1, -1):
+        if parents[j] >= 0 and (below[j] or modes[j] != UNMAPPED):
+            below[parents[j]] = True
+    return below
+
+
+_MAPS: dict[str, RetargetMap | dict] = {}  # key -> map, or {frames_read, active_read} (map_key)
+
+
+def retarget_map(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None = None,
+                 rest_frame: int | str | None = None) -> RetargetMap:
+    """``build_map``, cached: in this process, then in the machine's cache, else built and stored.
+
+    The first key (``map_key``) names the skeletons; a map that depends on clip frames or the
+    character's skin is stored under a second key that adds them, and the first key's entry
+    then holds only what it depends on (``frames_read``, ``active_read``)."""
+    key = map_key(motion, character, joint_map, rest_frame)
+    got = _lookup(key, _DEPS_SPEC)
+    if got is None:
+        rmap = build_map(motion, character, joint_map, rest_frame)
+        if rmap.frames_read.size and int(rmap.frames_read.max()) >= motion.n_frames:
+            return rmap  # a clip without the frame the skeleton's map needs: nothing to key it by
+        deps = {"frames_read": rmap.frames_read, "active_read": np.bool_(rmap.active_read)}
+        if rmap.frames_read.size or rmap.active_read:
+            _keep(key, deps, deps)
+            key = _dependent_key(key, motion, character, rmap.frames_read, rmap.active_read)
+        _keep(key, rmap, rmap.arrays())
+        return rmap
+    if isinstance(got, RetargetMap):
+        return got
+    frames = got["frames_read"]
+    if frames.size and int(frames.max()) >= motion.n_frames:  # this clip lacks the frame: build_map says so
+        return build_map(motion, character, joint_map, rest_frame)
+    key2 = _dependent_key(key, motion, character, frames, bool(got["active_read"]))
+    rmap = _lookup(key2, _MAP_SPEC)
+    if not isinstance(rmap, RetargetMap):
+        rmap = build_map(motion, character, joint_map, rest_frame)
+        _keep(key2, rmap, rmap.arrays())
+    return rmap
+
+
+def map_key(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None = None,
+            rest_frame: int | str | None = None) -> str:
+    """Cache key of the map of ``motion``'s skeleton (joint names, parents, OFFSETs) onto
+    ``character``'s (joint names, parents, bind and base transforms, up axis), with the joint
+    map, the rest frame and the code (``map_code``)."""
+    user = sorted((str(t), s) for t, s in (joint_map or {}).items())
+    return cache.make_key("retarget-map", map_code(), list(motion.joint_names),
+                          cache.array_digest(np.asarray(motion.parents, dtype=np.int64), motion.offsets),
+                          list(character.joint_names),
+                          cache.array_digest(np.asarray(character.parents, dtype=np.int64),
+                                             character.bind_global, character.base),
+                          character.up_axis, user, rest_frame)
+
+
+@functools.lru_cache(maxsize=None)
+def map_code() -> str:
+    """Key part naming the code of ``build_map``: its modules' sources, numpy's version, the
+    constants it reads."""
+    from datagen.fingerprint import fingerprint
+
+    return cache.make_key(fingerprint(*MAP_MODULES), np.__version__, EPS_LENGTH)
+
+
+def _dependent_key(key: str, motion: Motion, character: Character, frames: np.ndarray, active: bool) -> str:
+    """``key`` with the clip frames and the character skin a map read."""
+    f = frames.tolist()
+    return cache.make_key(key, f, cache.array_digest(motion.rotations[f], motion.translations[f]) if f else None,
+                          cache.array_digest(active_joints(character)) if active else None)
+
+
+def _lookup(key: str, spec: dict) -> RetargetMap | dict | None:
+    """What ``_keep`` kept under ``key``: from the process, else from the machine's cache (a map
+    when the entry conforms to ``_MAP_SPEC``, else the dependencies when it conforms to ``spec``)."""
+    if key in _MAPS:
+        return _MAPS[key]
+    got = cache.load(MAP_KIND, key)
+    if got is None:
+        return None
+    if cache.conforms(got, _MAP_SPEC):
+        value = RetargetMap.from_arrays(got)
+    elif cache.conforms(got, spec):
+        value = got
+    else:
+        return None
+    _remember(key, value)
+    return value
+
+
+def _keep(key: str, value, arrays: dict[str, np.ndarray]) -> None:
+    _remember(key, value)
+    cache.store(MAP_KIND, key, arrays)
+
+
+def _remember(key: str, value) -> None:
+    while len(_MAPS) >= MEMO_MAPS:
+        _MAPS.pop(next(iter(_MAPS)))
+    _MAPS[key] = value
 
 
 def size_ratio(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None = None,
                rest_frame: int | str | None = None) -> float:
     """Character / clip size as ``retarget(root="keep")`` scales the root: summed lengths of the
     mapped bones (character bind over clip rest reference)."""
-    mapping = _mapping(motion, character, joint_map)
-    _, rest_p, _ = clip_rest(motion, list(mapping.values()), rest_frame)
-    bind_p = character.bind_global[:, :3, 3]
-    kids = _children(np.asarray(character.parents))
-    ok = _bone_test(bind_p, rest_p, mapping)
-    len_c = len_s = 0.0
-    for j in mapping:
-        aims = _aims(j, kids, mapping, ok)
-        len_c += float(np.linalg.norm(bind_p[aims] - bind_p[j], axis=-1).sum())
-        len_s += float(np.linalg.norm(rest_p[[mapping[a] for a in aims]] - rest_p[mapping[j]], axis=-1).sum())
-    return _ratio(len_c, len_s, bind_p, rest_p)
+    return retarget_map(motion, character, joint_map, rest_frame).ratio
 
 
 def _ratio(len_c: float, len_s: float, bind_p: np.ndarray, rest_p: np.ndarray) -> float:

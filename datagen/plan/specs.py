@@ -118,5 +118,18 @@ class Plan:
                            "motions": self.motions}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
 
+    @property
+    def params_hash(self) -> str:
+        """Hash of the manifest parameters a pair's bytes depend on (seed, ``[pairs]`` but the
+        explicit list, ``[geometry]``, ``[eval]``, how clips are read and characters loaded), not
+        of the inputs or how they are split and sharded: with a shard's pairs and input paths it
+        says what the shard holds, so a grown collection keeps the shards it did not change."""
+        m = self.manifest
+        blob = json.dumps({"seed": m.seed, "pairs": {k: v for k, v in m.pairs.items() if k != "explicit"},
+                           "geometry": m.geometry, "eval": m.eval,
+                           "motions": {k: m.motions[k] for k in ("root_translation", "joint_map", "fps")},
+                           "strict_weights": m.characters["strict_weights"]}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
     def pairs(self) -> list[PairSpec]:
         return [p for sh in self.shards for s in sh.sources for p in s.pairs]
