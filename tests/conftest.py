@@ -1,11 +1,19 @@
 """Shared fixtures: paths to ../shared/realdata and ../shared/oracle (tests skip with a reason
-when absent), and small procedural meshes."""
+when absent), and small procedural meshes. The machine's cache (``DATAGEN_CACHE``) is a folder
+of this test session unless a test sets its own, so no test reads or fills the user's cache."""
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
+
+os.environ["DATAGEN_CACHE"] = _CACHE = tempfile.mkdtemp(prefix="datagen-test-cache-")
+atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
