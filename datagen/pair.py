@@ -37,10 +37,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _pair_kernels, constants
+from . import _pair_kernels, cache, constants
 from .assets.character import Character
 from .assets.motion import Pose
 from .eval import truth
+from .fingerprint import fingerprint
 from .geometry import correspond, cylinders, fps, normalize, outer, sampling, skinning
 from .geometry.transforms import apply
 from .record import PairRecord
@@ -91,13 +92,29 @@ class StageTimer:
             self.seconds[stage] = self.seconds.get(stage, 0.0) + self.clock() - t0
 
 
-class Skinner:
-    """Poses one character with one skinning method (the skinning operator is built once per mesh)."""
+CHARACTER_KIND = "characters"  # the cache's folder of per-character work (``datagen.cache``)
+#: what computes each per-character entry: (modules fingerprinted, libraries versioned)
+_PARTS_CODE = (("datagen.geometry.outer",), ("numpy", "scipy"))
+_HIDDEN_CODE = (("datagen.geometry.outer", "datagen._pair_kernels", "datagen.constants"), ("numpy", "scipy", "libigl"))
+_WRAP_INPUT_CODE = (("datagen.wrap", "datagen._pair_kernels", "datagen.constants"), ("numpy",))
 
-    def __init__(self, character: Character, method: str):
+
+class Skinner:
+    """Poses one character with one skinning method (the skinning operator is built once per mesh).
+
+    ``cache``: the per-character work of the bind pose (:meth:`outer_parts`, :meth:`hidden_faces`,
+    :meth:`wrap_input`) is read from the machine's cache (``$DATAGEN_CACHE/characters``) when an
+    entry is there, else computed and stored, so that later processes posing the same character
+    (a build's other shards) skip it; the values are the same either way. An entry is keyed by the
+    content of the arrays it is computed from (``cache.array_digest``), what the call passes, the
+    fingerprint of the modules that compute it and the versions of the libraries they use
+    (:meth:`_entry`).
+    """
+
+    def __init__(self, character: Character, method: str, cache: bool = False):
         if method not in ("lbs", "dqs"):
             raise ValueError(f"skinning must be 'lbs' or 'dqs', got {method!r}")
-        self.character, self.method = character, method
+        self.character, self.method, self.cache = character, method, cache
         c = character
         op = skinning.LinearBlendSkinner if method == "lbs" else skinning.DualQuaternionSkinner
         self._op = op(c.vertices, c.skin_joints, c.skin_weights, c.n_joints)  # built once per mesh
@@ -108,6 +125,7 @@ class Skinner:
         self._wrap_input: tuple | None = None
         self._sample_faces: np.ndarray | None = None
         self._frame_joints: tuple | None = None
+        self._digests: dict[str, str] = {}
 
     def globals(self, pose: Pose) -> np.ndarray:
         """(p, k, 4, 4) joint world transforms of the poses (deltas on the bind pose)."""
@@ -118,17 +136,44 @@ class Skinner:
         mats = skinning.skin_matrices(globals_, self.character.inverse_bind)
         return np.ascontiguousarray(self._op(mats))
 
+    def _entry(self, what: str, inputs: tuple[str, ...], code: tuple, build, spec: dict, *params
+               ) -> dict[str, np.ndarray]:
+        """The arrays of per-character work ``what``: ``build()`` (arrays conforming to ``spec``,
+        see ``cache.conforms``), through the machine's cache when ``self.cache``, keyed by the
+        digests of the character's ``inputs`` ("mesh": vertices and faces, "skin": skin joints and
+        weights), ``params`` (what the call passes) and ``code`` (modules, libraries: their
+        ``fingerprint`` and ``cache.versions``)."""
+        if not self.cache:
+            return build()
+        c = self.character
+        for name in inputs:
+            if name not in self._digests:
+                arrays = {"mesh": (c.vertices, c.faces), "skin": (c.skin_joints, c.skin_weights)}[name]
+                self._digests[name] = cache.array_digest(*arrays)
+        modules, libraries = code
+        key = cache.make_key(what, *(self._digests[n] for n in inputs), *params, fingerprint(*modules),
+                             cache.versions(*libraries))
+        return cache.fetch(CHARACTER_KIND, key, build, spec)
+
     def hidden_faces(self) -> np.ndarray:
         """(f,) bool: the character's faces on hidden inner surface at the bind pose
-        (``outer.bind_hidden_faces``), computed on first use and kept."""
+        (``outer.bind_hidden_faces`` with :meth:`outer_parts`), computed on first use and kept."""
         if self._hidden is None:
-            self._hidden = outer.bind_hidden_faces(self.character.vertices, self.character.faces)
+            c = self.character
+            self._hidden = self._entry(
+                "bind_hidden_faces", ("mesh",), _HIDDEN_CODE,
+                lambda: {"hidden": outer.bind_hidden_faces(c.vertices, c.faces, self.outer_parts())},
+                {"hidden": ("b", (len(c.faces),))})["hidden"]
         return self._hidden
 
     def outer_parts(self) -> outer.ClosedParts:
         """The character's closed parts (``outer.ClosedParts`` of the bind pose), found on first use."""
         if self._parts is None:
-            self._parts = outer.ClosedParts(self.character.vertices, self.character.faces)
+            c = self.character
+            arrays = self._entry("closed_parts", ("mesh",), _PARTS_CODE,
+                                 lambda: outer.ClosedParts(c.vertices, c.faces).arrays(),
+                                 {"rep": ("i", (len(c.vertices),)), "closed": ("i", (None,)), "part": ("i", (None,))})
+            self._parts = outer.ClosedParts.from_arrays(c.faces, arrays)
         return self._parts
 
     def wrap_input(self, min_faces: int, offset: float) -> tuple[np.ndarray, np.ndarray] | None:
@@ -139,7 +184,13 @@ class Skinner:
         if not min_faces or len(c.faces) < min_faces:
             return None
         if self._wrap_input is None or self._wrap_input[0] != offset:
-            self._wrap_input = (offset, simplified_input(c.vertices, c.faces, c.skin_joints, c.skin_weights, offset))
+            def build():
+                kept, faces = simplified_input(c.vertices, c.faces, c.skin_joints, c.skin_weights, offset)
+                return {"kept": kept, "faces": faces}
+
+            arrays = self._entry("wrap_input", ("mesh", "skin"), _WRAP_INPUT_CODE, build,
+                                 {"kept": ("i", (None,)), "faces": ("i", (None, 3))}, float(offset))
+            self._wrap_input = (offset, (arrays["kept"], arrays["faces"]))
         return self._wrap_input[1]
 
     def sample_faces(self) -> np.ndarray:

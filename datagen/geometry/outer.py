@@ -124,13 +124,14 @@ def outer_mask(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, norm
     return winding_number(vertices, faces, probes, exact) <= 0.5
 
 
-def hidden_faces(vertices: np.ndarray, faces: np.ndarray, eps: float | None = None, exact: bool = False
-                 ) -> np.ndarray:
+def hidden_faces(vertices: np.ndarray, faces: np.ndarray, eps: float | None = None, exact: bool = False,
+                 parts: "ClosedParts | None" = None) -> np.ndarray:
     """Faces whose centroid is on hidden surface (the outer test at each face's centroid, probing
     along the face normal). Degenerate faces (no normal) count as outer.
 
     vertices : (v, 3) float, faces : (f, 3) int; eps : see ``outer_mask``; exact : libigl's
-    exact winding number, else :class:`OuterTest`. Returns (f,) bool, True for hidden faces.
+    exact winding number, else :class:`OuterTest` (``parts``: the mesh's :class:`ClosedParts`,
+    found there when None). Returns (f,) bool, True for hidden faces.
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -144,16 +145,17 @@ def hidden_faces(vertices: np.ndarray, faces: np.ndarray, eps: float | None = No
     if exact:
         hidden[ok] = ~outer_mask(v, f, centroids, n[ok], eps, exact=True)
     else:
-        hidden[ok] = ~OuterTest(v, f, eps)(centroids, n[ok])
+        hidden[ok] = ~OuterTest(v, f, eps, parts=parts)(centroids, n[ok])
     return hidden
 
 
-def bind_hidden_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def bind_hidden_faces(vertices: np.ndarray, faces: np.ndarray, parts: "ClosedParts | None" = None) -> np.ndarray:
     """Faces of a character at its bind pose inside other parts: :func:`hidden_faces` probing at
     :func:`contact_eps`, so surface that only touches another part stays outer (the training
     targets' decision, ``pair.Skinner.hidden_faces``; ``datagen inspect`` reports its area).
-    vertices : (v, 3) float, faces : (f, 3) int -> (f,) bool."""
-    return hidden_faces(vertices, faces, contact_eps(vertices))
+    vertices : (v, 3) float, faces : (f, 3) int; parts : their :class:`ClosedParts` (found here
+    when None) -> (f,) bool."""
+    return hidden_faces(vertices, faces, contact_eps(vertices), parts=parts)
 
 
 def hidden_area_fraction(vertices: np.ndarray, faces: np.ndarray, hidden: np.ndarray) -> float:
@@ -176,7 +178,8 @@ class ClosedParts:
 
     Attributes: ``rep`` (v,) int64; ``closed`` (c,) int64 indices of the faces in closed parts,
     ``closed_faces`` (c, 3) int64 those faces on the representatives, ``part`` (c,) int64 the
-    closed part of each; ``open`` (o,) int64 the other faces.
+    closed part of each; ``open`` (o,) int64 the other faces. :meth:`arrays` and
+    :meth:`from_arrays` carry them through a cache entry.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
@@ -186,14 +189,11 @@ class ClosedParts:
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         _, first, inverse = np.unique(v, axis=0, return_index=True, return_inverse=True)
-        self.n_vertices = len(v)
-        self.rep = first[inverse.ravel()].astype(np.int64)  # (v,)
-        wf = self.rep[f]  # (f, 3) welded faces
+        rep = first[inverse.ravel()].astype(np.int64)  # (v,)
+        wf = rep[f]  # (f, 3) welded faces
         m = len(f)
-        self._dup = np.flatnonzero(self.rep != np.arange(len(v)))  # welded-away vertices
         if m == 0:
-            self.closed = self.open = self.part = np.zeros(0, np.int64)
-            self.closed_faces = np.zeros((0, 3), np.int64)
+            self._set(f, rep, np.zeros(0, np.int64), np.zeros(0, np.int64))
             return
         a, b = wf.ravel(), wf[:, [1, 2, 0]].ravel()  # (3f,) directed edges a -> b, face = i // 3
         face = np.repeat(np.arange(m), 3)
@@ -211,11 +211,30 @@ class ClosedParts:
         _, comp = connected_components(graph, directed=False)
         closed_comp = np.ones(comp.max() + 1, dtype=bool)
         closed_comp[comp[bad_faces]] = False
-        is_closed = closed_comp[comp]
-        self.closed = np.flatnonzero(is_closed)
+        closed = np.flatnonzero(closed_comp[comp]).astype(np.int64)
+        self._set(f, rep, closed, comp[closed].astype(np.int64))
+
+    def _set(self, faces: np.ndarray, rep: np.ndarray, closed: np.ndarray, part: np.ndarray) -> None:
+        """The attributes from faces (f, 3) int64, rep (v,), closed (c,) and part (c,) int64."""
+        self.n_vertices = len(rep)
+        self.rep, self.closed, self.part = rep, closed, part
+        self._dup = np.flatnonzero(rep != np.arange(len(rep)))  # welded-away vertices
+        is_closed = np.zeros(len(faces), dtype=bool)
+        is_closed[closed] = True
         self.open = np.flatnonzero(~is_closed)
-        self.closed_faces = np.ascontiguousarray(wf[self.closed])
-        self.part = comp[self.closed]
+        self.closed_faces = np.ascontiguousarray(rep[faces[closed]])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """What the parts are made from: ``rep`` (v,), ``closed`` (c,), ``part`` (c,) int64."""
+        return {"rep": self.rep, "closed": self.closed, "part": self.part}
+
+    @classmethod
+    def from_arrays(cls, faces: np.ndarray, arrays: dict[str, np.ndarray]) -> "ClosedParts":
+        """The parts of the mesh with ``faces`` (f, 3) int whose :meth:`arrays` these are (a cache
+        entry): the same attributes as ``ClosedParts(vertices, faces)``."""
+        parts = cls.__new__(cls)
+        parts._set(np.asarray(faces, dtype=np.int64).reshape(-1, 3), arrays["rep"], arrays["closed"], arrays["part"])
+        return parts
 
     def split(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The closed and open faces for ``vertices`` (v, 3) in a pose: a closed part whose welded
