@@ -219,16 +219,16 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
     if not 0 <= sec["motions"]["fps"] < float("inf"):
         raise ConfigError(f"motions.fps must be > 0 (or 0: each clip's own key rate), got {sec['motions']['fps']}")
     ev = sec["eval"]
-    counts = sorted(set(data.get("eval", {})) - {"splits"})
-    if counts and not ev["splits"]:
-        raise ConfigError(f"[eval] sets {', '.join('eval.' + k for k in counts)} but no splits, so no ground truth "
-                          f"would be built: name them (eval.splits = [\"test\"]) or remove those keys")
     unknown = [x for x in ev["splits"] if not isinstance(x, str) or x not in sec["splits"]]
     if unknown:
         raise ConfigError(f"eval.splits {unknown} are not among the splits {sorted(sec['splits'])}")
     for key in ("surface", "volume", "near"):
         if ev[key] < 0:
             raise ConfigError(f"eval.{key} must be >= 0 (0 turns it off), got {ev[key]}")
+    counts = sorted(set(data.get("eval", {})) - {"splits"})
+    if counts and not ev["splits"]:
+        raise ConfigError(f"[eval] sets {', '.join('eval.' + k for k in counts)} but no splits, so no ground truth "
+                          f"would be built: name them (eval.splits = [\"test\"]) or remove those keys")
     return Manifest(path=path.resolve(), text_sha256=hashlib.sha256(raw).hexdigest(), **sec)
 
 

@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 from ..manifest import Manifest
 
 
-@dataclass(slots=True, frozen=True)
+# not frozen: a frozen dataclass's __init__ costs 4x, and a plan makes a million of these
+@dataclass(slots=True, unsafe_hash=True)
 class PoseRef:
     """A pose: a clip id and frame, or ``("rest", -1)`` for the bind pose."""
 
@@ -23,7 +24,7 @@ class PoseRef:
 REST = PoseRef("rest", -1)
 
 
-@dataclass(slots=True, frozen=True)
+@dataclass(slots=True)
 class PairSpec:
     """Everything that identifies one pair; its bytes depend on this and the manifest only."""
 
