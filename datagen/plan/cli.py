@@ -86,8 +86,9 @@ def write_list(plan: Plan, path: str | os.PathLike, batch: int = 1 << 16) -> int
                 rows.clear()
 
             for sh in plan.shards:
+                name = sh.name
                 for s in sh.sources:
-                    rows += [(p.pair_id, p.split, sh.name, p.character, p.source.motion, p.source.frame,
+                    rows += [(p.pair_id, p.split, name, p.character, p.source.motion, p.source.frame,
                               p.target.motion, p.target.frame, p.target_index) for p in s.pairs]
                 if len(rows) >= batch:
                     total += len(rows)

@@ -7,6 +7,7 @@ import json
 from dataclasses import dataclass, field
 
 from ..manifest import Manifest
+from ..shards.writer import shard_key_name
 
 
 # not frozen: a frozen dataclass's __init__ costs 4x, and a plan makes a million of these
@@ -86,8 +87,6 @@ class ShardSpec:
 
     @property
     def name(self) -> str:
-        from ..shards.writer import shard_key_name
-
         return f"{self.split}/{shard_key_name(self.key)}"
 
     @property
