@@ -72,7 +72,7 @@ def test_jobs_1_and_2_give_identical_bytes_and_validate(tmp_path):
     t = pq.read_table(tmp_path / "a" / index["shards"][0]["path"])
     meta = json.loads(t.schema.metadata[b"datagen"])
     assert {"manifest_hash", "cgal_version", "datagen_version", "schema_version"} <= set(meta)
-    # re-running the same command skips the complete shards (verified by hash) and changes nothing
+    # re-running the same command skips the complete shards (by their markers) and changes nothing
     before = {p: p.stat().st_mtime_ns for p in (tmp_path / "a").rglob("shard-*.parquet")}
     assert cli(["build", str(m), "--out", str(tmp_path / "a"), "--quiet"]) == 0
     assert before == {p: p.stat().st_mtime_ns for p in (tmp_path / "a").rglob("shard-*.parquet")}
@@ -112,7 +112,8 @@ def _nan_weights_glb(src: Path, dst: Path) -> None:
 def test_faults_are_isolated_and_recorded(tmp_path, monkeypatch):
     from datagen.assets.bvh import read_bvh, write_bvh
     from datagen.assets.procedural import write_character
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     bad = tmp_path / "bad"
     (bad / "chars").mkdir(parents=True)
@@ -135,7 +136,7 @@ pairs_per_shard = 6
     body = body.replace("[motions]\nprocedural = true", '[motions]\nprocedural = true\nglobs = ["bad/clips/*.bvh"]')
     m = manifest(tmp_path, body)
     # a valid BVH whose joints match nothing on the character, by name or by shape (all at one point)
-    from datagen.manifest import ensure_procedural
+    from datagen.plan import ensure_procedural
     clip = read_bvh(sorted((ensure_procedural(load_manifest(m)) / "motions").glob("*.bvh"))[0])
     clip.joint_names = [f"Unknown{i}" for i in range(clip.n_joints)]
     clip.offsets = np.zeros_like(clip.offsets)
@@ -178,6 +179,8 @@ def test_build_usage_errors(tmp_path, capsys):
     m = manifest(tmp_path, DEMO_LIKE)
     assert cli(["build", str(m), "--out", str(tmp_path / "o"), "--jobs", "0"]) == 1
     assert "--jobs must be >= 1" in capsys.readouterr().err
+    assert cli(["validate", str(tmp_path), "--jobs", "0"]) == 1
+    assert "--jobs must be >= 1, got 0" in capsys.readouterr().err
     assert cli(["build", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")]) == 1
     bad = manifest(tmp_path, DEMO_LIKE + "\n[extra]\n", name="bad.toml")
     assert cli(["plan", str(bad)]) == 1

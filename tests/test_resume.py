@@ -35,7 +35,7 @@ procedural = true
 [splits.train]
 characters = "rest"
 motions = "rest"
-max_sources = 4
+max_sources = {max_sources}
 [pairs]
 targets_per_source = 1
 source_frames = {{ mode = "stride", count = 1, stride = 10, start = 5 }}
@@ -51,8 +51,8 @@ N_SHARDS = 4
 DEADLINE = 120.0  # seconds any wait below may take before the test fails (never reached when healthy)
 
 
-def tiny(path: Path, name="tiny", seed=3, n_points=256, per_shard=1) -> Path:
-    path.write_text(TINY.format(name=name, seed=seed, n_points=n_points, per_shard=per_shard))
+def tiny(path: Path, name="tiny", seed=3, n_points=256, per_shard=1, max_sources=N_SHARDS) -> Path:
+    path.write_text(TINY.format(name=name, seed=seed, n_points=n_points, per_shard=per_shard, max_sources=max_sources))
     return path
 
 
@@ -89,6 +89,19 @@ def other(tmp_path_factory, cache):
 
 def shard_bytes(out: Path) -> dict[str, bytes]:
     return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("shard-*.parquet"))}
+
+
+def shard_names(m: Path) -> list[str]:
+    """The shards of manifest ``m``, in ``plan.shards`` order."""
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
+
+    return [sh.name for sh in make_plan(load_manifest(m)).shards]
+
+
+def work_name(shard: str, suffix: str) -> str:
+    """The name of a shard's file in ``OUT/.work`` (``train/x.parquet`` -> ``train__x.parquet.journal``)."""
+    return shard.replace("/", "__") + suffix
 
 
 def copy_of(folder: Path, dst: Path) -> Path:
@@ -199,7 +212,7 @@ def test_two_concurrent_builds_build_each_shard_once(ref, tmp_path):
     a, b = start_build(m, out, "--jobs", "2"), start_build(m, out, "--jobs", "2")
     errs = [p.communicate(timeout=DEADLINE)[1].decode() for p in (a, b)]
     assert (a.returncode, b.returncode) == (0, 0), errs
-    assert builds_per_shard(out) == {f"train__shard-{i:05d}.parquet.journal": 1 for i in range(N_SHARDS)}
+    assert builds_per_shard(out) == {work_name(n, ".journal"): 1 for n in shard_names(m)}
     assert shard_bytes(out) == shard_bytes(ref_out)
     assert not temps(out)
     assert cli(["validate", str(out)]) == 0
@@ -236,7 +249,8 @@ def test_dask_client_killed_mid_build_then_rerun(ref, tmp_path):
 def test_babysitter_stops_its_child_when_told(ref, tmp_path, monkeypatch):
     from datagen.executors.base import ShardCancelled, journal_file, make_tasks, run_for_shard
     from datagen.executors.lock import exclusive
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     m, _ = ref
     plan = make_plan(load_manifest(m))
@@ -263,7 +277,8 @@ def test_child_exits_when_its_stdin_closes(ref, tmp_path, monkeypatch):
     from dataclasses import asdict
 
     from datagen.executors.base import journal_file, make_tasks
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     m, _ = ref
     plan = make_plan(load_manifest(m))
@@ -325,7 +340,8 @@ def _try(make):
 def test_lock_held_elsewhere_waits_then_times_out(ref, tmp_path, capsys):
     m, ref_out = ref
     out = tmp_path / "out"
-    lock_file = out / ".work" / "train__shard-00002.parquet.lock"
+    victim = shard_names(m)[2]
+    lock_file = out / ".work" / work_name(victim, ".lock")
     lock_file.parent.mkdir(parents=True)
     holder = subprocess.Popen([sys.executable, "-c", f"""
 import fcntl, os, socket, sys
@@ -339,7 +355,7 @@ sys.stdin.read()
         assert holder.stdout.readline() == b"locked\n"
         assert cli(["build", str(m), "--out", str(out), "--quiet", "--lock-timeout", "0.5"]) == 1
         err = capsys.readouterr().err
-        assert f"shard train/shard-00002.parquet: waiting for pid {holder.pid}" in err
+        assert f"shard {victim}: waiting for pid {holder.pid}" in err
         assert f"still held by pid {holder.pid}" in err and "--lock-timeout" in err
         assert "Traceback" not in err and not (out / "index.json").exists()
         assert sum(marker_valid(p) for p in out.rglob("shard-*.parquet")) >= 1  # the others are kept
@@ -350,7 +366,105 @@ sys.stdin.read()
     assert shard_bytes(out) == shard_bytes(ref_out)
 
 
-# --- skip only what the same plan built ----------------------------------------------------------
+# --- skip only what the same plan built, without reading it ------------------------------------
+
+#: run in a fresh process: plans, builds, reruns twice and prints the bytes the second rerun read
+#: (see the test below; one process, so that all three see the same code fingerprint)
+READ_COUNTER = """
+import json, sys
+from pathlib import Path
+from datagen.executors.base import build
+from datagen.manifest import load_manifest
+from datagen.plan import make_plan
+
+def rchar():
+    with open("/proc/self/io") as f:
+        return int(next(line for line in f if line.startswith("rchar:")).split()[1])
+
+plan = make_plan(load_manifest(sys.argv[1]))
+built = build(plan, Path(sys.argv[2]), jobs=2)
+first = build(plan, Path(sys.argv[2]))  # a rerun that imports what a rerun imports: not counted
+before = rchar()
+second = build(plan, Path(sys.argv[2]))
+print(json.dumps({"rc": [built, first, second], "read": rchar() - before}))
+"""
+
+
+def test_rerun_of_complete_shards_reads_under_5_percent_of_their_bytes(tmp_path):
+    """A rerun decides "complete" from the markers and ``os.stat``: it reads < 5 % of the shards' bytes.
+
+    Measured with ``rchar`` of ``/proc/self/io``: every byte the process got from read(), pread()
+    and the like, whoever issued them (Python's ``open``, pyarrow's C++ reader, a thread), so no
+    read of a shard escapes it. The rerun runs in a fresh subprocess that plans, then calls
+    ``build`` three times: the first builds the folder, the second imports what a rerun imports
+    (module sources would count), the third is measured. Its count holds every read of that call (the
+    markers, index.json, the manifest, the card's read of one shard's footer, at most 64 KiB):
+    an upper bound of the shard bytes read, against 4 shards of about 1 MiB (re-hashing them, as
+    before, reads more than all of them)."""
+    if not Path("/proc/self/io").exists():
+        pytest.skip(reason="needs /proc/<pid>/io (Linux)")
+    m = tiny(tmp_path / "big.toml", n_points=16384)
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-c", READ_COUNTER, str(m), str(out)], capture_output=True, text=True,
+                       timeout=DEADLINE)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    total = sum(map(len, shard_bytes(out).values()))
+    assert got["rc"] == [0, 0, 0] and set(builds_per_shard(out).values()) == {1}  # the reruns built nothing
+    assert got["read"] < 0.05 * total, f"the rerun read {got['read']} bytes, the shards hold {total}"
+
+
+def test_touched_or_replaced_shard_is_rebuilt_the_others_skipped(ref, tmp_path):
+    m, ref_out = ref
+    out = tmp_path / "out"
+    assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
+    names = shard_names(m)
+    os.utime(out / names[0])  # touched: another mtime
+    shutil.copy2(out / names[1], tmp_path / "copy")  # the same bytes and mtime, another inode
+    os.replace(tmp_path / "copy", out / names[1])
+    assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
+    assert builds_per_shard(out) == {work_name(n, ".journal"): 2 if i < 2 else 1 for i, n in enumerate(names)}
+    assert shard_bytes(out) == shard_bytes(ref_out)
+
+
+def test_verify_rehashes_and_rebuilds_a_corrupted_shard(ref, tmp_path, capsys):
+    m, ref_out = ref
+    out = tmp_path / "out"
+    assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
+    names = shard_names(m)
+    victim = out / names[1]
+    st = victim.stat()
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    victim.write_bytes(bytes(data))  # in place: the same inode and size ...
+    os.utime(victim, ns=(st.st_atime_ns, st.st_mtime_ns))  # ... and mtime
+    assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
+    assert victim.read_bytes() == data  # complete by its marker: not read, not rebuilt
+    capsys.readouterr()
+    assert cli(["validate", str(out), "--jobs", "2"]) == 1  # validate re-hashes
+    assert f"{names[1]}: index: sha256 differs from index.json" in capsys.readouterr().out
+    assert cli(["build", str(m), "--out", str(out), "--quiet", "--verify", "--jobs", "2"]) == 0
+    assert builds_per_shard(out) == {work_name(n, ".journal"): 2 if n == names[1] else 1 for n in names}
+    assert shard_bytes(out) == shard_bytes(ref_out)
+    assert cli(["validate", str(out), "--jobs", "2"]) == 0
+
+
+def test_changed_code_rebuilds_complete_shards(ref, tmp_path, monkeypatch):
+    import datagen.fingerprint
+
+    m, _ = ref
+    out = tmp_path / "out"
+    assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
+    assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
+    assert set(builds_per_shard(out).values()) == {1}  # complete: skipped
+    before = {p.name: json.loads(p.read_text())["task_hash"] for p in out.rglob("*.done.json")}
+    monkeypatch.setattr(datagen.fingerprint, "code_fingerprint", lambda: "another version of the code")
+    assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
+    assert set(builds_per_shard(out).values()) == {2}  # every shard rebuilt
+    after = {p.name: json.loads(p.read_text())["task_hash"] for p in out.rglob("*.done.json")}
+    assert before.keys() == after.keys() and not set(before.values()) & set(after.values())
+    assert cli(["validate", str(out)]) == 0
+
 
 def test_changed_geometry_rebuilds_to_the_new_bytes(ref, tmp_path):
     m, ref_out = ref
@@ -366,9 +480,10 @@ def test_changed_geometry_rebuilds_to_the_new_bytes(ref, tmp_path):
 def test_fewer_shards_remove_the_stale_ones(ref, tmp_path):
     m, ref_out = ref
     out = copy_of(ref_out, tmp_path / "out")
-    m2 = tiny(tmp_path / "m.toml", per_shard=2)  # same dataset name, 2 shards of 2 pairs
+    m2 = tiny(tmp_path / "m.toml", max_sources=2)  # same dataset name, 2 of the 4 shards
     assert cli(["build", str(m2), "--out", str(out), "--quiet"]) == 0
-    assert sorted(shard_bytes(out)) == ["train/shard-00000.parquet", "train/shard-00001.parquet"]
+    assert len(shard_names(m2)) == 2 and set(shard_names(m2)) < set(shard_names(m))
+    assert sorted(shard_bytes(out)) == sorted(shard_names(m2))
     assert len(list(out.rglob("*.done.json"))) == 2
     assert cli(["validate", str(out)]) == 0
 
@@ -390,18 +505,18 @@ def test_another_manifest_is_refused_unless_force(ref, other, tmp_path, capsys):
 
 
 def test_validate_fails_on_a_hand_mixed_folder(ref, other, tmp_path, capsys):
-    _, ref_out = ref
-    _, other_out = other
+    m, ref_out = ref
+    om, other_out = other
     out = copy_of(ref_out, tmp_path / "out")
-    victim = "train/shard-00001.parquet"
-    shutil.copy(other_out / victim, out / victim)
+    victim, theirs_name = shard_names(m)[1], shard_names(om)[1]
+    shutil.copy(other_out / theirs_name, out / victim)
     assert cli(["validate", str(out)]) == 1
     assert f"{victim}: index: " in capsys.readouterr().out  # size or sha256 differ from the index
     # the index rewritten to the mixed files' sizes and hashes: the shard's provenance still disagrees
     index = json.loads((out / "index.json").read_text())
     theirs = json.loads((other_out / "index.json").read_text())
     entry = next(s for s in index["shards"] if s["path"] == victim)
-    entry.update({k: next(s for s in theirs["shards"] if s["path"] == victim)[k] for k in ("sha256", "bytes", "rows")})
+    entry.update({k: next(s for s in theirs["shards"] if s["path"] == theirs_name)[k] for k in ("sha256", "bytes", "rows")})
     (out / "index.json").write_text(json.dumps(index))
     assert cli(["validate", str(out)]) == 1
     text = capsys.readouterr().out
@@ -412,7 +527,8 @@ def test_validate_fails_on_a_hand_mixed_folder(ref, other, tmp_path, capsys):
 # --- exit codes and one-line errors ------------------------------------------------------------
 
 def test_disk_full_in_a_shard_builder_is_one_line_and_exit_1(ref, tmp_path, monkeypatch, capsys):
-    from datagen.manifest import load_manifest, make_plan
+    from datagen.manifest import load_manifest
+    from datagen.plan import make_plan
 
     m, ref_out = ref
     out = tmp_path / "out"
@@ -424,7 +540,7 @@ def test_disk_full_in_a_shard_builder_is_one_line_and_exit_1(ref, tmp_path, monk
     assert err[0].startswith(f"datagen build: error: shard {victim.name}: ")
     assert f".{Path(victim.name).name}.tmp-" in err[0] and "No space left on device (ENOSPC)" in err[0]
     assert "rerun" in err[1]
-    assert marker_valid(out / "train/shard-00000.parquet")  # complete shards kept
+    assert marker_valid(out / shard_names(m)[0])  # complete shards kept
     assert not (out / victim.name).exists() and not (out / "index.json").exists() and not temps(out)
     assert cli(["validate", str(out)]) == 1  # the index is missing
     monkeypatch.delenv("DATAGEN_FAILPOINT")
@@ -435,13 +551,14 @@ def test_disk_full_in_a_shard_builder_is_one_line_and_exit_1(ref, tmp_path, monk
 def test_coordination_oserror_fails_that_shard_only_exit_3(ref, tmp_path, capsys):
     m, ref_out = ref
     out = tmp_path / "out"
-    bad = out / ".work" / "train__shard-00002.parquet.journal"
+    names = shard_names(m)
+    bad = out / ".work" / work_name(names[2], ".journal")
     bad.mkdir(parents=True)  # the babysitter cannot append to its journal
     assert cli(["build", str(m), "--out", str(out), "--quiet", "--jobs", "2"]) == 3
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and err[0] == (f"datagen build: error: shard train/shard-00002.parquet: {bad}: "
+    assert len(err) == 2 and err[0] == (f"datagen build: error: shard {names[2]}: {bad}: "
                                         f"Is a directory (EISDIR)"), err
-    assert sorted(shard_bytes(out)) == [f"train/shard-{i:05d}.parquet" for i in (0, 1, 3)]  # the others complete
+    assert sorted(shard_bytes(out)) == sorted(names[:2] + names[3:])  # the others complete
     bad.rmdir()
     assert cli(["build", str(m), "--out", str(out), "--quiet"]) == 0
     assert shard_bytes(out) == shard_bytes(ref_out)

@@ -228,14 +228,59 @@ def test_marker(tmp_path):
     assert not marker_valid(path)  # no marker yet
     write_marker(path, info)
     m = read_marker(path)
+    st = os.stat(path)
     assert (m["rows"], m["bytes"], m["sha256"]) == (3, info.bytes, info.sha256)
-    assert marker_valid(path)
+    assert m["identity"] == {"st_dev": st.st_dev, "st_ino": st.st_ino, "st_size": st.st_size,
+                             "st_mtime_ns": st.st_mtime_ns}
+    assert marker_valid(path) and marker_valid(path, verify=True)
+    # same size, other content, the old mtime put back: the identity matches, only the hash tells
     data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0xFF  # same size, different content
+    data[len(data) // 2] ^= 0xFF
     path.write_bytes(bytes(data))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert marker_valid(path) and not marker_valid(path, verify=True)
+
+
+def test_marker_identity_decides_without_reading(tmp_path, monkeypatch):
+    """A touched, replaced or truncated file is incomplete, and the check hashes nothing (the
+    bytes it reads are measured in tests/test_resume.py)."""
+    import datagen.shards.writer as writer
+
+    path = tmp_path / shard_name(0)
+    write_marker(path, write_shard(records(3), path, META))
+    st = os.stat(path)
+    monkeypatch.setattr(writer, "sha256_file", lambda p, *a: pytest.fail(f"{p} re-hashed"))
+    assert marker_valid(path)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1000))  # touched
     assert not marker_valid(path)
-    path.write_bytes(bytes(data[:-10]))  # truncated
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert marker_valid(path)
+    monkeypatch.undo()
+    copy = tmp_path / "copy"
+    copy.write_bytes(path.read_bytes())  # the same bytes and mtime in another file (inode)
+    os.utime(copy, ns=(st.st_atime_ns, st.st_mtime_ns))
+    os.replace(copy, path)
     assert not marker_valid(path)
+    write_marker(path, writer.ShardInfo(3, st.st_size, read_marker(path)["sha256"], path))  # identity of now
+    assert marker_valid(path, verify=True)
+    with open(path, "r+b") as f:
+        f.truncate(st.st_size - 10)
+    assert not marker_valid(path)
+
+
+def test_sha256_files_in_threads(tmp_path):
+    import hashlib
+
+    from datagen.shards.writer import sha256_files
+
+    paths = [tmp_path / f"f{i}" for i in range(5)]
+    for i, p in enumerate(paths):
+        p.write_bytes(bytes([i]) * (1000 * i))
+    expected = [hashlib.sha256(p.read_bytes()).hexdigest() for p in paths]
+    assert sha256_files(paths, jobs=3) == sha256_files(paths) == expected
+    assert sha256_files([tmp_path / "missing"], jobs=2) == [None]
+    with pytest.raises(ValueError, match="jobs=0"):
+        sha256_files(paths, jobs=0)
 
 
 def test_index_and_failures(tmp_path):

@@ -11,10 +11,12 @@ the child dies (a segfault in native code) or a pair runs past ``pair_timeout``,
 flight is recorded as failed and the shard is rebuilt without it.
 
 A shard is written to a temporary name and renamed when complete, then its completion marker
-(sha256, rows, failed pairs, task hash); ``index.json`` last, once every shard of the plan is
-complete. The task hash (manifest hash, the shard's pair list, schema and code versions) is in
-the marker and in the file's metadata: a rerun skips a shard only when its marker verifies and
-names the same task hash, and rebuilds the others.
+(sha256, rows, failed pairs, task hash, the file's identity); ``index.json`` last, by the build
+that finds every shard of the plan complete. The task hash (manifest hash, the shard's pair list,
+schema version, the code's fingerprint) is in the marker and in the file's metadata: a rerun skips
+a shard when its marker names the same task hash and ``os.stat`` of the file still shows the
+identity it recorded (no byte of the shard is read; ``--verify`` re-hashes too), and rebuilds the
+others. ``--part I/N`` builds the plan's shards I, I+N, I+2N, ... only (a job array's element).
 
 The journal ``OUT/.work/<shard>.journal`` logs every build of the shard, one event a line:
 ``build <pid>@<host> task <hash>``, ``attempt <n>``, then the child's ``source <id>``,
@@ -28,11 +30,13 @@ import errno
 import hashlib
 import json
 import os
+import re
 import selectors
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterable, Sequence
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -54,9 +58,9 @@ ENV_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, e
 class ShardTask:
     """Everything a worker needs to build one shard (plain data: JSON- and pickle-able)."""
 
-    name: str                      # "<split>/shard-00000.parquet"
+    name: str                      # "<split>/shard-<12 hex>.parquet"
     out_dir: str
-    sources: list[dict]            # SourceSpec as dicts (see manifest.py)
+    sources: list[dict]            # SourceSpec.to_dict() of its sources (see plan/specs.py)
     characters: dict[str, str]     # id -> path, for the characters this shard uses
     motions: dict[str, str]        # id -> path, for the clips this shard uses
     pairs_cfg: dict                # manifest [pairs]
@@ -70,6 +74,7 @@ class ShardTask:
     lock: bool = True              # take the shard's lock (False: --no-lock)
     lock_timeout: float | None = None  # seconds to wait for a held lock (None: no limit)
     force: bool = False            # rebuild even when complete
+    verify: bool = False           # complete only when the file also re-hashes to its marker's sha256
     exclude: dict[str, dict] = field(default_factory=dict)  # pair id -> failure row (crash/timeout)
     failpoints: str = ""           # test-only: the coordinator's DATAGEN_FAILPOINT (see child.py)
     eval: dict | None = None       # ground truth of this shard's split (Manifest.eval_for), None: none
@@ -146,38 +151,54 @@ def is_environment_error(e: BaseException) -> bool:
 
 def task_hash(manifest_hash: str, name: str, sources: list[dict]) -> str:
     """Hash of what one shard is built from: the manifest hash (manifest text and resolved
-    inputs), the shard's name and pair list, and the schema and code versions."""
-    from .. import __version__
+    inputs), the shard's name and pair list (``sources`` as the worker gets them), the schema
+    version and the code (``fingerprint.code_fingerprint``: every source file and compiled
+    extension of the package, so a rerun after any code change rebuilds what the code made)."""
+    from .. import __version__, fingerprint
     from ..shards.schema import SCHEMA_VERSION, cgal_version
 
     blob = json.dumps({"manifest_hash": manifest_hash, "shard": name, "sources": sources,
                        "schema_version": SCHEMA_VERSION, "datagen_version": __version__,
-                       "cgal_version": cgal_version()}, sort_keys=True)
+                       "code": fingerprint.code_fingerprint(), "cgal_version": cgal_version()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def completed_result(task: ShardTask) -> ShardResult | None:
-    """The result of an already complete shard (its marker names the task's hash and verifies
-    by the file's hash), else None."""
+def completed_result(out_dir: str | os.PathLike, name: str, task_hash: str, verify: bool = False
+                     ) -> ShardResult | None:
+    """The result of shard ``name`` when it is complete for ``task_hash`` (its marker names that
+    hash and the file's identity, see ``shards.writer.valid_marker``; ``verify``: and its sha256),
+    read from the marker, else None."""
     from ..shards.writer import valid_marker
 
-    mark = valid_marker(task.path, task.task_hash)  # None for a missing shard too
+    mark = valid_marker(os.path.join(out_dir, name), task_hash, verify)  # None for a missing shard too
     if mark is None:
         return None
-    return ShardResult(task.name, int(mark["rows"]), int(mark["bytes"]), mark["sha256"], mark["failures"], {},
-                       True, task.task_hash)
+    return ShardResult(name, int(mark["rows"]), int(mark["bytes"]), mark["sha256"], mark["failures"], {},
+                       True, task_hash)
 
 
-def split_completed(tasks: list[ShardTask]) -> tuple[list[ShardResult], list[ShardTask]]:
-    """(results of the already complete shards, the tasks to run): complete shards start no worker."""
-    results, todo = [], []
-    for t in tasks:
-        done = None if t.force else completed_result(t)
-        if done is None:
-            todo.append(t)
+def split_completed(tasks: "TaskList", which: Iterable[int], jobs: int = 1, force: bool = False,
+                    verify: bool = False) -> tuple[list[ShardResult], list[int]]:
+    """(results of the complete shards among ``which``, indices into ``tasks``; the indices of the
+    others, in order). Complete by their markers, a stat per shard (``completed_result``);
+    ``verify`` re-hashes the complete ones (``jobs`` threads) and counts those that differ as
+    incomplete; ``force`` counts every shard as incomplete."""
+    from ..shards.writer import sha256_files
+
+    if force:
+        return [], list(which)
+    done, todo = [], []
+    for i in which:
+        r = completed_result(tasks.out_dir, tasks.names[i], tasks.hashes[i])
+        if r is None:
+            todo.append(i)
         else:
-            results.append(done)
-    return results, todo
+            done.append((i, r))
+    if verify:
+        sums = sha256_files([Path(tasks.out_dir) / r.name for _, r in done], jobs)
+        todo = sorted(todo + [i for (i, r), h in zip(done, sums) if h != r.sha256])
+        done = [(i, r) for (i, r), h in zip(done, sums) if h == r.sha256]
+    return [r for _, r in done], todo
 
 
 # ------------------------------------------------------------------------------ the babysitter
@@ -226,7 +247,7 @@ def run_for_shard(task: ShardTask, should_stop=None) -> ShardResult | ShardError
 
         lock = exclusive(task.work_file(".lock"), task.lock_timeout, waiting) if task.lock else nullcontext()
         with lock:
-            done = None if task.force else completed_result(task)
+            done = None if task.force else completed_result(task.out_dir, task.name, task.task_hash, task.verify)
             if done is not None:
                 return done
             journal.write(f"build {os.getpid()}@{socket.gethostname()} task {task.task_hash[:16]}")
@@ -372,7 +393,7 @@ def _exclude(task: ShardTask, journal: _Journal, journal_line: str, stage: str, 
     if kind == "pair":
         ids = [ident]
     else:  # the source itself: all its pairs fail
-        from ..manifest import SourceSpec
+        from ..plan import SourceSpec
 
         ids = [p["pair_id"] for s in task.sources if SourceSpec.from_dict(s).source_id == ident for p in s["pairs"]]
     for pid in ids:
@@ -386,7 +407,7 @@ def write_card(out: Path, plan, n_failures: int) -> None:
     """The dataset card ``out/README.md`` (``shards/card.py``), after the index."""
     import pyarrow.parquet as pq
 
-    from ..manifest import procedural_dir
+    from ..plan import procedural_dir
     from ..shards.card import CARD_NAME, dataset_card
     from ..shards.writer import atomic_write_bytes, read_index
 
@@ -396,30 +417,58 @@ def write_card(out: Path, plan, n_failures: int) -> None:
     atomic_write_bytes(out / CARD_NAME, text.encode())
 
 
-def make_tasks(plan, out_dir: str, pair_timeout: float, lock: bool = True, lock_timeout: float | None = None,
-               force: bool = False) -> list[ShardTask]:
-    """One ShardTask per planned shard (deterministic shard -> pairs assignment)."""
-    m, manifest_hash = plan.manifest, plan.manifest_hash
-    tasks = []
-    for sh in plan.shards:
+class TaskList(Sequence):
+    """The ShardTask of every planned shard, in ``plan.shards`` order, each made when asked for
+    (``tasks[i]``): a task holds its pairs as plain dicts, which for 60,000 shards at once would
+    take minutes and gigabytes. ``names``, ``hashes`` (task hashes) and ``n_pairs`` are lists made
+    up front, one entry per shard."""
+
+    def __init__(self, plan, out_dir: str, pair_timeout: float, lock: bool = True,
+                 lock_timeout: float | None = None, force: bool = False, verify: bool = False):
+        self.plan, self.out_dir = plan, str(out_dir)
+        self.manifest_hash = plan.manifest_hash
+        self.options = {"pair_timeout": pair_timeout, "lock": lock, "lock_timeout": lock_timeout, "force": force,
+                        "verify": verify, "failpoints": os.environ.get("DATAGEN_FAILPOINT", "")}
+        self.names = [sh.name for sh in plan.shards]
+        self.hashes = [task_hash(self.manifest_hash, sh.name, [s.to_dict() for s in sh.sources])
+                       for sh in plan.shards]
+        self.n_pairs = [sum(len(s.pairs) for s in sh.sources) for sh in plan.shards]
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __getitem__(self, i: int) -> ShardTask:
+        plan, m, sh = self.plan, self.plan.manifest, self.plan.shards[i]
         chars = sorted({s.character for s in sh.sources})
         clips = sorted({r.motion for s in sh.sources for r in [s.source, *(p.target for p in s.pairs)]
                         if r.motion != "rest"})
-        sources = [asdict(s) for s in sh.sources]
-        tasks.append(ShardTask(
-            name=sh.name, out_dir=str(out_dir), sources=sources,
-            characters={c: plan.characters[c] for c in chars},
-            motions={c: plan.motions[c] for c in clips},
+        return ShardTask(
+            name=sh.name, out_dir=self.out_dir, sources=[s.to_dict() for s in sh.sources],
+            characters={c: plan.characters[c] for c in chars}, motions={c: plan.motions[c] for c in clips},
             pairs_cfg=m.pairs, motions_cfg=m.motions, strict_weights=m.characters["strict_weights"],
-            geometry=m.geometry, seed=m.seed, manifest_hash=manifest_hash,
-            task_hash=task_hash(manifest_hash, sh.name, sources), pair_timeout=pair_timeout,
-            lock=lock, lock_timeout=lock_timeout, force=force, failpoints=os.environ.get("DATAGEN_FAILPOINT", ""),
-            eval=m.eval_for(sh.split)))
-    return tasks
+            geometry=m.geometry, seed=m.seed, manifest_hash=self.manifest_hash, task_hash=self.hashes[i],
+            eval=m.eval_for(sh.split), **self.options)
+
+
+def make_tasks(plan, out_dir: str, pair_timeout: float, lock: bool = True, lock_timeout: float | None = None,
+               force: bool = False, verify: bool = False) -> TaskList:
+    """The ShardTasks of every planned shard (deterministic shard -> pairs assignment), see TaskList."""
+    return TaskList(plan, out_dir, pair_timeout, lock, lock_timeout, force, verify)
+
+
+def parse_part(text: str) -> tuple[int, int]:
+    """``--part I/N`` as (I, N): 0 <= I < N; ConfigError naming the value otherwise."""
+    m = re.fullmatch(r"(\d+)/(\d+)", text.strip())
+    if m is None or not int(m[1]) < int(m[2]):
+        raise ConfigError(f"--part {text!r}: expected I/N with 0 <= I < N (this build's slice I of N, "
+                          f"e.g. 0/100 for the first of 100 jobs)")
+    return int(m[1]), int(m[2])
 
 
 def cmd_build(args) -> int:
-    from ..manifest import check_inputs, load_manifest, make_plan
+    from ..manifest import load_manifest
+    from ..plan import make_plan
+    from ..plan.cli import check_inputs
     from .progress import Progress, summary_table
 
     if args.jobs < 1:
@@ -430,12 +479,14 @@ def cmd_build(args) -> int:
         raise ConfigError(f"--lock-timeout must be >= 0 seconds, got {args.lock_timeout}")
     if args.scheduler and args.backend != "dask":
         raise ConfigError("--scheduler needs --backend dask")
+    part = parse_part(args.part) if args.part is not None else None
     try:
         plan = make_plan(load_manifest(args.manifest))
         check_inputs(plan)
         return build(plan, Path(args.out), jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
                      pair_timeout=args.pair_timeout, force=args.force, quiet=args.quiet, lock=not args.no_lock,
-                     lock_timeout=args.lock_timeout, progress_cls=Progress, summary=summary_table)
+                     lock_timeout=args.lock_timeout, progress_cls=Progress, summary=summary_table, part=part,
+                     verify=args.verify)
     except (OSError, LockTimeout) as e:  # inputs unreadable, the folder not writable, full, locked too long
         print(f"datagen build: error: {describe_oserror(e) if isinstance(e, OSError) else e}", file=sys.stderr)
         return 1
@@ -499,10 +550,12 @@ def _temp_owner(out: Path, tmp: Path) -> str | None:
 
 def _tidy(out: Path, plan_names: set[str], lock: bool) -> None:
     """Remove what killed runs left (temporary files) and the shards of other plans. Run with
-    the folder lock held: only files whose writer is gone (whose lock is free) are touched."""
-    from ..shards.writer import SHARD_PATH_RE, marker_path, shard_files, temp_files, temps_of
+    the folder lock held: only files whose writer is gone (whose lock is free) are touched. One
+    walk of the folder, ``.work`` (a journal and a lock per shard) not entered."""
+    from ..shards.writer import SHARD_PATH_RE, folder_files, marker_path, temps_of
 
-    for tmp in temp_files(out):
+    shards, temps = folder_files(out, skip=(WORK_DIR,))
+    for tmp in (out / t for t in temps):
         owner = _temp_owner(out, tmp)
         if owner is None:  # folder-level: written only under the folder lock, which we hold
             tmp.unlink(missing_ok=True)
@@ -510,73 +563,125 @@ def _tidy(out: Path, plan_names: set[str], lock: bool) -> None:
         with _shard_lock(out, owner, lock, blocking=False) as taken:
             if taken:
                 tmp.unlink(missing_ok=True)
-    for p in shard_files(out):
-        name = p.relative_to(out).as_posix()
+    for name in shards:
         if SHARD_PATH_RE.match(name) and name not in plan_names:
+            p = out / name
             with _shard_lock(out, name, lock, blocking=False) as taken:
                 if taken:
                     for f in (marker_path(p), p, *temps_of(p, marker_path(p))):
                         f.unlink(missing_ok=True)
 
 
-def build(plan, out: Path, jobs: int = 1, backend: str = "local", scheduler: str | None = None,
-          pair_timeout: float = 300.0, force: bool = False, quiet: bool = True, progress_cls=None,
-          summary=None, lock: bool = True, lock_timeout: float | None = None) -> int:
-    """Build every shard of ``plan`` into ``out``; returns the exit status: 0, 3 if pairs or
-    shards failed, 1 if an environment error (disk full, permissions, locks) ended the build.
-    Shards that could not be built are named on stderr, one line each; then no index is written."""
-    from ..shards.card import CARD_NAME
-    from ..shards.writer import FAILURES_PATH, INDEX_NAME, ShardInfo, atomic_write_bytes, write_failures, write_index
-
+def _folder_locker(out: Path, lock: bool, lock_timeout: float | None):
+    """A factory of ``with`` contexts holding ``OUT/.work/build.lock`` (held while the folder-level
+    files change: build.json, index.json, the card, the failures table, the tidying); checks first
+    that the file system has working locks (``nullcontext`` with ``lock=False``)."""
     (out / WORK_DIR).mkdir(parents=True, exist_ok=True)
-    folder_lock = out / WORK_DIR / FOLDER_LOCK
-    if lock:
-        probe(folder_lock)
-    locked = (lambda: exclusive(folder_lock, lock_timeout)) if lock else nullcontext
-    tasks = make_tasks(plan, str(out), pair_timeout, lock, lock_timeout, force)
+    if not lock:
+        return nullcontext
+    path = out / WORK_DIR / FOLDER_LOCK
+    probe(path)
+    return lambda: exclusive(path, lock_timeout)
+
+
+def start_build(plan, out: Path, tasks: TaskList, mine, jobs: int = 1, quiet: bool = True, lock: bool = True,
+                lock_timeout: float | None = None):
+    """The coordinator's start: under the folder lock the folder is claimed (``_check_owner``),
+    tidied (``_tidy``) and stamped (``build.json``); then the shards ``mine`` (indices into
+    ``tasks``) are split into complete and to build, and ``index.json`` and the card are removed
+    when some are to build. Returns (the folder lock's context factory, results of the complete
+    shards, indices of the shards to build)."""
+    from ..shards.card import CARD_NAME
+    from ..shards.writer import INDEX_NAME, atomic_write_bytes
+
+    locked = _folder_locker(out, lock, lock_timeout)
+    force, verify = tasks.options["force"], tasks.options["verify"]
     with locked():
         _check_owner(out, plan, force, quiet)
-        _tidy(out, {t.name for t in tasks}, lock)
+        _tidy(out, set(tasks.names), lock)
         # what built this folder (the audit reads it)
         atomic_write_bytes(out / "build.json", json.dumps(_provenance(plan), indent=1).encode())
-    results, todo = split_completed(tasks)
+    results, todo = split_completed(tasks, mine, jobs, force, verify)
     if todo:
         with locked():
             (out / INDEX_NAME).unlink(missing_ok=True)  # the folder is no longer what it lists
             (out / CARD_NAME).unlink(missing_ok=True)
-    progress = progress_cls(sum(t.n_pairs for t in tasks), {t.name: journal_file(t) for t in tasks}, quiet) \
-        if progress_cls else None
-    on_result = progress.shard_done if progress else None
-    for r in results if progress else ():
-        progress.shard_done(r)
+    return locked, results, todo
+
+
+def write_outputs(out: Path, plan, results: list[ShardResult]) -> int:
+    """Write the failures table (each shard's failed pairs, as its marker holds them),
+    ``index.json`` and the card, for ``results``: every shard of the plan, complete. Call it with
+    the folder lock held. Returns the number of failed pairs."""
+    from ..shards.writer import FAILURES_PATH, ShardInfo, write_failures, write_index
+
+    results = sorted(results, key=lambda r: r.name)
+    failures = [f for r in results for f in r.failures]
+    fpath = write_failures(out / FAILURES_PATH, failures)
+    by_split: dict[str, list] = {}
+    for r in results:
+        by_split.setdefault(r.name.split("/", 1)[0], []).append(
+            ShardInfo(r.rows, r.bytes, r.sha256, out / r.name, r.task_hash))
+    write_index(out, by_split, fpath.path, _provenance(plan))
+    write_card(out, plan, len(failures))
+    return len(failures)
+
+
+def _run_engine(tasks: TaskList, todo: list[int], backend: str, scheduler: str | None, jobs: int,
+                progress) -> list[ShardResult | ShardError]:
+    """Build the shards ``todo`` on the engine; their ShardTasks are made as the engine takes them."""
+    if not todo:
+        return []
+    queue = (tasks[i] for i in todo)
+    hooks = {"on_result": progress.shard_done, "on_start": progress.shard_started} if progress else {}
+    if backend == "dask":
+        from .dask import run_dask
+        return run_dask(queue, scheduler=scheduler, jobs=jobs, **hooks)
+    from .local import run_local
+    return run_local(queue, jobs=jobs, **hooks)
+
+
+def build(plan, out: Path, jobs: int = 1, backend: str = "local", scheduler: str | None = None,
+          pair_timeout: float = 300.0, force: bool = False, quiet: bool = True, progress_cls=None,
+          summary=None, lock: bool = True, lock_timeout: float | None = None, part: tuple[int, int] | None = None,
+          verify: bool = False) -> int:
+    """Build the shards of ``plan`` into ``out`` (with ``part=(I, N)``, the shards I, I+N, I+2N,
+    ... of ``plan.shards`` only); returns the exit status: 0, 3 if pairs or shards failed, 1 if
+    an environment error (disk full, permissions, locks) ended the build. Shards that could not be
+    built are named on stderr, one line each; then no index is written. The build that finds
+    every shard of the plan complete at its end (by markers) writes the failures table,
+    ``index.json`` and the card; a part that finishes before the others says so and writes none.
+    ``verify``: complete shards are re-hashed (``jobs`` threads) and rebuilt when they differ."""
+    tasks = make_tasks(plan, str(out), pair_timeout, lock, lock_timeout, force, verify)
+    mine = range(len(tasks)) if part is None else range(part[0], len(tasks), part[1])
+    locked, results, todo = start_build(plan, out, tasks, mine, jobs, quiet, lock, lock_timeout)
+    progress = progress_cls(sum(tasks.n_pairs[i] for i in mine), quiet) if progress_cls else None
     try:
-        if todo and backend == "dask":
-            from .dask import run_dask
-            results += run_dask(todo, scheduler=scheduler, jobs=jobs, on_result=on_result)
-        elif todo:
-            from .local import run_local
-            results += run_local(todo, jobs=jobs, on_result=on_result)
+        if progress:
+            progress.skipped(results)
+        results += _run_engine(tasks, todo, backend, scheduler, jobs, progress)
     finally:
         if progress:
             progress.close()
     errors = [r for r in results if isinstance(r, ShardError)]
     results = sorted((r for r in results if isinstance(r, ShardResult)), key=lambda r: r.name)
+    label = "" if part is None else f" of part {part[0]}/{part[1]}"
     if errors:
         for e in sorted(errors, key=lambda e: e.name):
             print(f"datagen build: error: {e}", file=sys.stderr)
-        print(f"datagen build: {len(results)} of {len(tasks)} shards complete (kept, no index.json written); "
+        print(f"datagen build: {len(results)} of {len(mine)} shards{label} complete (kept, no index.json written); "
               f"{'fix the cause, then ' if any(e.environment for e in errors) else ''}"
               f"rerun the same command to build the rest", file=sys.stderr)
         return 1 if any(e.environment for e in errors) else 3
-    failures = [f for r in results for f in r.failures]
+    rest = [] if part is None else [i for i in range(len(tasks)) if i % part[1] != part[0]]
     with locked():
-        fpath = write_failures(out / FAILURES_PATH, failures)
-        by_split: dict[str, list] = {}
-        for r in results:
-            by_split.setdefault(r.name.split("/", 1)[0], []).append(
-                ShardInfo(r.rows, r.bytes, r.sha256, out / r.name, r.task_hash))
-        write_index(out, by_split, fpath.path, _provenance(plan))
-        write_card(out, plan, len(failures))
+        others, missing = split_completed(tasks, rest)  # the other parts' shards, by their markers
+        failed = sum(len(r.failures) for r in results) if missing else write_outputs(out, plan, results + others)
     if summary is not None:
         print(summary(results, plan), file=sys.stderr if quiet else sys.stdout)
-    return 3 if failures else 0
+    if missing:
+        print(f"datagen build: part {part[0]}/{part[1]} complete ({len(mine)} shards, "
+              f"{sum(not r.skipped for r in results)} built now); {len(missing)} of the plan's {len(tasks)} "
+              f"shards are not complete yet (other parts), so no index.json yet: the build that finds every "
+              f"shard complete writes it", file=sys.stderr)
+    return 3 if failed else 0

@@ -61,7 +61,7 @@ class _Journal:
 def build_shard(task, journal=None) -> dict:
     """Compute and write one shard. Returns the ShardResult fields as a dict."""
     from ..inputs import ShardInputs, pair_rng, source_rng
-    from ..manifest import SourceSpec
+    from ..plan import SourceSpec
     from ..pair import PairParams, StageTimer, make_pair, make_source
     from ..shards.schema import SchemaMeta
     from ..shards.writer import temp_path, write_marker, write_shard

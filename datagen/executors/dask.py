@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 import uuid
+from collections.abc import Iterable
 
 from .base import ShardError, ShardResult, ShardTask, run_for_shard
 
@@ -58,9 +59,11 @@ def run_on_worker(task: ShardTask) -> ShardResult | ShardError:
     return run_for_shard(task, lost)
 
 
-def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1, on_result=None
-             ) -> list[ShardResult | ShardError]:
-    """Run every task; an environment error (ShardError.environment) submits no further shard."""
+def run_dask(tasks: Iterable[ShardTask], scheduler: str | None = None, jobs: int = 1, on_result=None,
+             on_start=None) -> list[ShardResult | ShardError]:
+    """Run every task, one per worker thread at a time; ``on_start(task)`` is called as each is
+    submitted, ``on_result(result)`` as each ends. An environment error (ShardError.environment)
+    submits no further shard."""
     import dask
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -78,6 +81,8 @@ def run_dask(tasks: list[ShardTask], scheduler: str | None = None, jobs: int = 1
             queue = iter(tasks)
 
             def submit(t):
+                if on_start:
+                    on_start(t)
                 return client.submit(run_on_worker, t, pure=False, key=f"shard-{t.name}-{token}")
 
             running = as_completed([submit(t) for t in itertools.islice(queue, slots)])

@@ -9,10 +9,12 @@ from pathlib import Path
 
 
 class Progress:
-    """Counts finished shards' pairs plus the pairs in flight (read from the shard journals)."""
+    """Counts finished shards' pairs plus the pairs in flight, read from the journals of the shards
+    in flight only (``shard_started`` to ``shard_done``: a few, whatever the plan's size)."""
 
-    def __init__(self, total: int, journals: dict[str, Path], quiet: bool):
-        self.journals, self.quiet, self.done = dict(journals), quiet, 0  # shard name -> journal
+    def __init__(self, total: int, quiet: bool):
+        self.journals: dict[str, Path] = {}  # shard in flight -> its journal
+        self.quiet, self.done = quiet, 0
         self.bar = None
         if not quiet and sys.stderr.isatty():
             from tqdm import tqdm
@@ -24,7 +26,7 @@ class Progress:
             self._thread.start()
 
     def _in_flight(self) -> int:
-        """Pairs started by the current attempt of every shard not reported done."""
+        """Pairs started by the current attempt of every shard in flight."""
         n = 0
         for j in list(self.journals.values()):
             try:
@@ -37,6 +39,22 @@ class Progress:
     def _poll(self) -> None:
         while not self._stop.wait(0.5):
             self.bar.n = self.done + self._in_flight()
+            self.bar.refresh()
+
+    def shard_started(self, task) -> None:
+        """``task``: a ShardTask whose babysitter starts (or that an engine submits)."""
+        from .base import journal_file
+
+        self.journals[task.name] = journal_file(task)
+
+    def skipped(self, results) -> None:
+        """``results``: ShardResults of the shards complete before the build, said in one line."""
+        self.done += sum(r.rows + len(r.failures) for r in results)
+        if results and not self.quiet:
+            msg = f"{len(results)} shards complete already ({sum(r.rows for r in results)} pairs), skipped"
+            (self.bar.write(msg) if self.bar is not None else print(msg, file=sys.stderr))
+        if self.bar is not None:
+            self.bar.n = self.done
             self.bar.refresh()
 
     def shard_done(self, r) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections import Counter
 from pathlib import Path
 
 import pyarrow as pa
@@ -32,27 +33,36 @@ def _yaml_str(s: str) -> str:
     return json.dumps(str(s))
 
 
-def licence_files(asset: str | Path) -> list[str]:
-    """Licence files in the folder of ``asset`` (names only, sorted), those naming the asset's
-    stem first."""
-    p = Path(asset)
+def _folder_licences(folder: Path) -> list[str]:
+    """Licence files in ``folder`` (names only, sorted)."""
     try:
-        names = sorted(q.name for q in p.parent.iterdir() if q.is_file() and _LICENCE_RE.match(q.name))
+        return sorted(q.name for q in folder.iterdir() if _LICENCE_RE.match(q.name) and q.is_file())
     except OSError:
         return []
+
+
+def licence_files(asset: str | Path, folders: dict[Path, list[str]] | None = None) -> list[str]:
+    """Licence files in the folder of ``asset`` (names only, sorted), those naming the asset's
+    stem first. ``folders``: folder -> its licence files, filled and reused across calls (one
+    listing per folder, not per asset, for a card of 30,000 assets in one folder)."""
+    p = Path(asset)
+    folders = {} if folders is None else folders
+    if p.parent not in folders:
+        folders[p.parent] = _folder_licences(p.parent)
     stem = p.stem.lower()
-    return sorted(names, key=lambda n: (stem not in n.lower(), n))
+    return sorted(folders[p.parent], key=lambda n: (stem not in n.lower(), n))
 
 
 def _assets_section(plan, procedural_root: Path | None) -> list[str]:
     lines = ["## Source assets", "",
              "| kind | id | file | licence files next to it |", "|---|---|---|---|"]
+    folders: dict[Path, list[str]] = {}
     for kind, items in (("character", plan.characters), ("motion", plan.motions)):
         for ident, path in items.items():
             if procedural_root is not None and Path(path).resolve().is_relative_to(procedural_root):
                 lines.append(f"| {kind} | `{ident}` | procedural (datagen {__version__}) | generated, no third-party licence |")
                 continue
-            lic = ", ".join(f"`{n}`" for n in licence_files(path)) or "none found: check the source's terms"
+            lic = ", ".join(f"`{n}`" for n in licence_files(path, folders)) or "none found: check the source's terms"
             lines.append(f"| {kind} | `{ident}` | `{Path(path).name}` | {lic} |")
     return lines
 
@@ -102,9 +112,9 @@ def dataset_card(plan, index: dict, schema: pa.Schema | None, n_failures: int,
         f"datagen {__version__} (CGAL {cgal_version()}, pyarrow {pa.__version__}).",
         "", "| split | rows | shards |", "|---|---|---|",
     ]
+    shards_of = Counter(s["split"] for s in index["shards"])
     for split, rows in splits.items():
-        n = sum(1 for s in index["shards"] if s["split"] == split)
-        lines.append(f"| {split} | {rows} | {n} |")
+        lines.append(f"| {split} | {rows} | {shards_of[split]} |")
     lines += [
         "", f"- schema version: {SCHEMA_VERSION}",
         f"- manifest: `{m.path.name}`, sha256 of its text `{m.text_sha256}`",

@@ -3,9 +3,10 @@
 Checks (the name printed with each problem):
 
 - ``index``: ``DIR/index.json`` present, every listed shard present with the listed rows, bytes,
-  sha256 and schema version, no unlisted shard; ``provenance``: every shard's metadata names the
-  index's manifest hash and the shard's task hash (no shard of another build under its name);
-  ``failures``: the failures table it names exists and has the failures schema.
+  sha256 (every shard re-hashed, by ``--jobs`` threads) and schema version, no unlisted shard;
+  ``provenance``: every shard's metadata names the index's manifest hash and the shard's task
+  hash (no shard of another build under its name); ``failures``: the failures table it names
+  exists and has the failures schema.
 - ``readable``, ``metadata``, ``schema_version``, ``schema`` (field names and Arrow types vs the
   schema derived from ``FIELDS`` and the file's sizes), ``shape`` (field metadata shape / dtype).
 - Per row: ``finite`` (every float), ``unit_normals``, ``anchor_idx`` (in range, unique),
@@ -31,10 +32,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..errors import ConfigError
 from ..geometry.transforms import quat_to_matrix
 from ..record import FIELDS, PairRecord
 from .schema import SCHEMA_VERSION, arrow_schema, schema_metadata, table_to_arrays
-from .writer import FAILURES_SCHEMA, INDEX_NAME, read_index, sha256_file, shard_files
+from .writer import FAILURES_SCHEMA, INDEX_NAME, read_index, sha256_files, shard_files
 
 # tolerances, per stored point dtype (float16 keeps ~3 significant digits: 0.5 mm on 1 m)
 NORMAL_TOL = {"float32": 1e-3, "float16": 5e-3}      # | |n| - 1 |
@@ -309,8 +311,9 @@ def validate_shard(path: str | Path, name: str | None = None, split: str | None 
 
 # --- the folder -----------------------------------------------------------------------------
 
-def _check_index(root: Path) -> tuple[list[Problem], list[tuple[Path, str | None]]]:
-    """Index problems and the shards to validate, (path, split or None)."""
+def _check_index(root: Path, jobs: int = 1) -> tuple[list[Problem], list[tuple[Path, str | None]]]:
+    """Index problems and the shards to validate, (path, split or None); the listed shards of the
+    right size are hashed by ``jobs`` threads."""
     problems = []
     on_disk = shard_files(root)
     try:
@@ -322,15 +325,18 @@ def _check_index(root: Path) -> tuple[list[Problem], list[tuple[Path, str | None
         problems.append(Problem(INDEX_NAME, None, None, "index", str(e)))
         return problems, [(p, None) for p in on_disk]
     listed = []
-    for s in index["shards"]:
-        p = root / s["path"]
-        if not p.is_file():
+    paths = [root / s["path"] for s in index["shards"]]
+    sizes = [p.stat().st_size if p.is_file() else None for p in paths]
+    same_size = [i for i, s in enumerate(index["shards"]) if sizes[i] == s["bytes"]]
+    sums = dict(zip(same_size, sha256_files([paths[i] for i in same_size], jobs)))
+    for i, s in enumerate(index["shards"]):
+        p, size = paths[i], sizes[i]
+        if size is None:
             problems.append(Problem(s["path"], None, None, "index", "listed in index.json but missing"))
             continue
-        size = p.stat().st_size
         if size != s["bytes"]:
             problems.append(Problem(s["path"], None, None, "index", f"{size} bytes, index.json says {s['bytes']}"))
-        elif sha256_file(p) != s["sha256"]:
+        elif sums[i] != s["sha256"]:
             problems.append(Problem(s["path"], None, None, "index", "sha256 differs from index.json"))
         if s.get("schema_version") != SCHEMA_VERSION:
             problems.append(Problem(s["path"], None, None, "index",
@@ -379,12 +385,13 @@ def _check_provenance(entry: dict, schema: pa.Schema, manifest_hash: str | None)
     return out
 
 
-def validate_dir(directory: str | Path) -> list[Problem]:
-    """Every problem of the shard folder ``directory`` (empty when it is clean)."""
+def validate_dir(directory: str | Path, jobs: int = 1) -> list[Problem]:
+    """Every problem of the shard folder ``directory`` (empty when it is clean); ``jobs`` threads
+    hash the shards."""
     root = Path(directory)
     if not root.is_dir():
         raise FileNotFoundError(f"{directory}: no such shard folder")
-    problems, shards = _check_index(root)
+    problems, shards = _check_index(root, jobs)
     pair_ids: dict = {}
     for p, split in shards:
         problems += validate_shard(p, p.relative_to(root).as_posix(), split, pair_ids)
@@ -393,7 +400,9 @@ def validate_dir(directory: str | Path) -> list[Problem]:
 
 def cmd_validate(args) -> int:
     """``datagen validate DIR``: one line per problem on stdout; 0 when clean, 1 otherwise."""
-    problems = validate_dir(args.dir)
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    problems = validate_dir(args.dir, args.jobs)
     for p in problems:
         print(p)
     if problems:

@@ -93,10 +93,28 @@ def temp_path(path: str | os.PathLike) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+def folder_files(root: str | os.PathLike, skip: tuple[str, ...] = ()) -> tuple[list[str], list[str]]:
+    """(shard files, leftover temporary files) below ``root``, as sorted paths relative to it
+    (``train/shard-<key>.parquet``), found in one walk that enters no folder named in ``skip``.
+    Shard files: Parquet files other than failure tables and hidden temporaries."""
+    root = os.fspath(root)
+    shards, temps = [], []
+    for folder, subfolders, files in os.walk(root):
+        subfolders[:] = [d for d in subfolders if d not in skip]
+        rel = os.path.relpath(folder, root)
+        prefix = "" if rel == os.curdir else rel.replace(os.sep, "/") + "/"
+        for name in files:
+            if name.startswith("."):
+                if _TMP_RE.match(name):
+                    temps.append(prefix + name)
+            elif name.endswith(".parquet") and name != FAILURES_NAME:
+                shards.append(prefix + name)
+    return sorted(shards), sorted(temps)
+
+
 def shard_files(root: str | os.PathLike) -> list[Path]:
-    """Every shard file below ``root``, sorted (Parquet files other than failure tables and
-    hidden temporaries)."""
-    return sorted(p for p in Path(root).rglob("*.parquet") if p.name != FAILURES_NAME and not p.name.startswith("."))
+    """Every shard file below ``root``, sorted (see ``folder_files``)."""
+    return sorted(Path(root) / p for p in folder_files(root)[0])
 
 
 def temp_files(directory: str | os.PathLike) -> list[Path]:
@@ -104,7 +122,7 @@ def temp_files(directory: str | os.PathLike) -> list[Path]:
 
     Removing them is the coordinator's job at the start of a run, before any worker writes.
     """
-    return sorted(p for p in Path(directory).rglob(".*.tmp-*") if p.is_file() and _TMP_RE.match(p.name))
+    return sorted(Path(directory) / p for p in folder_files(directory)[1])
 
 
 def temps_of(*paths: str | os.PathLike) -> list[Path]:
@@ -272,7 +290,8 @@ def write_marker(path: str | os.PathLike, info: ShardInfo, failures: list[dict] 
 def read_marker(path: str | os.PathLike) -> dict | None:
     """The marker of shard ``path`` as a dict, None when missing, unreadable or malformed."""
     try:
-        body = json.loads(marker_path(path).read_text())
+        with open(os.fspath(path) + MARKER_SUFFIX, "rb") as f:  # marker_path, without pathlib's cost
+            body = json.loads(f.read())
     except (OSError, ValueError):
         return None
     keys = {"rows": int, "bytes": int, "sha256": str, "identity": dict}
@@ -299,7 +318,6 @@ def valid_marker(path: str | os.PathLike, task_hash: str | None = None, verify: 
     rewritten or touched since is not complete); no byte of the shard is read. ``verify`` also
     re-hashes the file against the marker's sha256 (what ``datagen build --verify`` does).
     """
-    path = Path(path)
     body = read_marker(path)
     if body is None or body.get("schema_version") != SCHEMA_VERSION:
         return None
@@ -345,17 +363,19 @@ def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path
     ``provenance`` : what built the folder (``dataset``, ``manifest``, ``manifest_hash``), kept at the top.
     """
     out_dir = Path(out_dir)
-    root = out_dir.resolve()
+    root, cwd = os.path.join(os.path.realpath(out_dir), ""), os.getcwd()  # root ends with a separator
+    real_folders: dict[str, str] = {}  # a shard's folder -> its real path: one realpath per folder
     shards = []
     for split in sorted(shards_by_split):
         for info in sorted(shards_by_split[split], key=lambda s: str(s.path)):
-            p = Path(info.path)
-            p = (p if p.is_absolute() else Path.cwd() / p).resolve()
-            try:
-                rel = p.relative_to(root)
-            except ValueError:
-                raise ValueError(f"shard {info.path} is not inside the index folder {out_dir}") from None
-            shards.append({"split": str(split), "path": rel.as_posix(), "rows": int(info.rows),
+            folder, name = os.path.split(os.path.join(cwd, os.fspath(info.path)))
+            if folder not in real_folders:
+                real_folders[folder] = os.path.realpath(folder)
+            real = os.path.join(real_folders[folder], name)
+            if not real.startswith(root):
+                raise ValueError(f"shard {info.path} is not inside the index folder {out_dir}")
+            rel = real[len(root):]
+            shards.append({"split": str(split), "path": rel.replace(os.sep, "/"), "rows": int(info.rows),
                            "bytes": int(info.bytes), "sha256": info.sha256, "schema_version": SCHEMA_VERSION,
                            **({"task_hash": info.task_hash} if info.task_hash else {})})
     failures = None
@@ -369,8 +389,21 @@ def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path
     body = {**(provenance or {}), "schema_version": SCHEMA_VERSION, "rows": sum(splits.values()),
             "splits": splits, "shards": shards, "failures": failures}
     out = out_dir / INDEX_NAME
-    atomic_write_bytes(out, (json.dumps(body, indent=1) + "\n").encode())
+    atomic_write_bytes(out, _json_text(body, "shards").encode())
     return out
+
+
+def _json_text(body: dict, rows_key: str) -> str:
+    """``body`` as indented JSON text with one line per item of its list ``body[rows_key]`` (each
+    item by the C encoder: the pure-Python indenting one takes seconds for 60,000 shards)."""
+    parts = []
+    for key, value in body.items():
+        if key == rows_key and value:
+            rows = ",\n".join("  " + json.dumps(row) for row in value)
+            parts.append(f" {json.dumps(key)}: [\n{rows}\n ]")
+        else:
+            parts.append(f" {json.dumps(key)}: " + json.dumps(value, indent=1).replace("\n", "\n "))
+    return "{\n" + ",\n".join(parts) + "\n}\n"
 
 
 def read_index(out_dir: str | os.PathLike) -> dict:
