@@ -124,7 +124,7 @@ def fake_complete(out: Path, tasks) -> None:
 
     first = min(tasks.names)
     record = synthetic_record("x|a:0|b:0|lbs|0", np.random.default_rng(0))
-    write_shard([record], out / first, SchemaMeta(64, 16, 8, "float32", tasks.manifest_hash))
+    write_shard([record], out / first, SchemaMeta(64, 16, 8, "float32", tasks.params_hash))
     real = (out / first).read_bytes()
     tiny = b"PAR1" + bytes(16) + b"PAR1"
     for name, task_hash, n_pairs in zip(tasks.names, tasks.hashes, tasks.n_pairs):

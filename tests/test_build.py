@@ -71,7 +71,7 @@ def test_jobs_1_and_2_give_identical_bytes_and_validate(tmp_path):
     # rows of one source are adjacent; metadata names the manifest, project and CGAL versions
     t = pq.read_table(tmp_path / "a" / index["shards"][0]["path"])
     meta = json.loads(t.schema.metadata[b"datagen"])
-    assert {"manifest_hash", "cgal_version", "datagen_version", "schema_version"} <= set(meta)
+    assert {"params_hash", "cgal_version", "datagen_version", "schema_version"} <= set(meta)
     # re-running the same command skips the complete shards (by their markers) and changes nothing
     before = {p: p.stat().st_mtime_ns for p in (tmp_path / "a").rglob("shard-*.parquet")}
     assert cli(["build", str(m), "--out", str(tmp_path / "a"), "--quiet"]) == 0

@@ -337,7 +337,7 @@ def test_ground_truth_leaves_every_other_column_unchanged(built):
     assert off.num_rows == 3 and on.select(off.column_names).equals(off)
     m_on, m_off = schema_metadata(on.schema), schema_metadata(off.schema)
     del m_on["eval"]
-    assert {**m_on, "manifest_hash": "", "task_hash": ""} == {**m_off, "manifest_hash": "", "task_hash": ""}
+    assert {**m_on, "params_hash": "", "task_hash": ""} == {**m_off, "params_hash": "", "task_hash": ""}
 
 
 def test_validate_reports_bad_ground_truth(built, tmp_path):

@@ -205,3 +205,36 @@ pairs_per_shard = 4
                    for f in (tmp_path / "out").glob("*/shard-*.parquet")
                    for pid in pq.read_table(f, columns=["pair_id"]).column(0).to_pylist())
     assert listed == built and len({s for s, _ in built}) > 1
+
+
+def test_a_grown_collection_rebuilds_only_the_shards_it_changed(tmp_path, clip_files):
+    """Characters and clips added to the folders: the rerun builds the shards whose pairs changed
+    and skips the others (their task hash names their own inputs and pairs, not the collection)."""
+    from datagen.executors.base import build
+
+    clips, _ = clip_files
+    chars = sorted((clip_files[1].parent).glob("*.glb"))
+    root = tmp_path / "data"
+    (root / "chars").mkdir(parents=True)
+    (root / "motions").mkdir()
+    for i in range(8):
+        os.symlink(chars[0], root / "chars" / f"c{i * 10:03d}.glb")
+    for i in range(6):
+        os.symlink(clips[i % len(clips)], root / "motions" / f"m{i * 10:03d}.bvh")
+    extra = 'rest_source_prob = 0.0\n[geometry]\nn_points = 256\nn_anchors = 32\nn_completion = 8\nwrap = false'
+    path = sampled_manifest(root, sources=1, per_shard=2, extra=extra)
+    text = open(path).read().replace("count = 2", "count = 1").replace("targets_per_source = 4", "targets_per_source = 2")
+    open(path, "w").write(text)
+    before = make_plan(load_manifest(path))
+    assert build(before, tmp_path / "out") == 0
+    os.symlink(chars[0], root / "chars" / "c035.glb")
+    os.symlink(clips[0], root / "motions" / "m025.bvh")
+    after = make_plan(load_manifest(path))
+    old = {sh.name: sh.pair_ids for sh in before.shards}
+    changed = {sh.name for sh in after.shards if old.get(sh.name) != sh.pair_ids}
+    assert 0 < len(changed) < len(after.shards)
+    assert build(after, tmp_path / "out") == 0
+    builds = {j.name.replace("__", "/").removesuffix(".journal"): j.read_text().splitlines()
+              for j in (tmp_path / "out" / ".work").glob("*.journal")}
+    rebuilt = {n for n, lines in builds.items() if sum(x.startswith("build ") for x in lines) == 2}
+    assert rebuilt == {n for n in changed if n in old}  # the other shards were skipped

@@ -520,7 +520,7 @@ def test_validate_fails_on_a_hand_mixed_folder(ref, other, tmp_path, capsys):
     (out / "index.json").write_text(json.dumps(index))
     assert cli(["validate", str(out)]) == 1
     text = capsys.readouterr().out
-    assert f"{victim}: provenance:" in text and index["manifest_hash"] in text
+    assert f"{victim}: provenance:" in text and entry["task_hash"] in text
     assert cli(["validate", str(ref_out)]) == 0
 
 

@@ -22,7 +22,7 @@ from datagen.shards import (FLOAT16_FIELDS, SCHEMA_VERSION, SchemaMeta, arrow_sc
 from datagen.shards.validate import Problem, synthetic_record, validate_dir
 
 N, A, C = 64, 16, 8
-META = SchemaMeta(N, A, C, "float32", "manifest-hash-123")
+META = SchemaMeta(N, A, C, "float32", "params-hash-123")
 
 # the columns of every shard (the optional evaluation ground truth is tested in test_eval.py)
 FIELDS = {k: v for k, v in ALL_FIELDS.items() if not v.optional}
@@ -100,7 +100,7 @@ def test_file_metadata(tmp_path):
     info = write_shard(records(3), tmp_path / shard_name(0), META)
     meta = schema_metadata(pq.read_schema(info.path))
     assert meta["schema_version"] == SCHEMA_VERSION
-    assert meta["manifest_hash"] == "manifest-hash-123"
+    assert meta["params_hash"] == "params-hash-123"
     assert meta["datagen_version"] == datagen.__version__
     assert meta["cgal_version"] and isinstance(meta["cgal_version"], str)
     assert (meta["point_dtype"], meta["n_points"], meta["n_anchors"], meta["n_completion"]) == ("float32", N, A, C)

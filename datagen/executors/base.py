@@ -68,7 +68,7 @@ class ShardTask:
     strict_weights: bool
     geometry: dict                 # manifest [geometry]
     seed: int
-    manifest_hash: str
+    params_hash: str               # the build parameters (plan.Plan.params_hash)
     task_hash: str = ""            # what the shard is built from (see task_hash())
     pair_timeout: float = 300.0
     lock: bool = True              # take the shard's lock (False: --no-lock)
@@ -149,18 +149,31 @@ def is_environment_error(e: BaseException) -> bool:
     return isinstance(e, OSError) and e.errno in ENV_ERRNOS
 
 
-def task_hash(manifest_hash: str, name: str, sources: list[dict]) -> str:
-    """Hash of what one shard is built from: the manifest hash (manifest text and resolved
-    inputs), the shard's name and pair list (``sources`` as the worker gets them), the schema
-    version and the code (``fingerprint.code_fingerprint``: every source file and compiled
+def task_hash(params_hash: str, name: str, sources: list[dict], inputs: dict[str, str]) -> str:
+    """Hash of what one shard is built from: the build parameters (``Plan.params_hash``), the
+    shard's name, pair list (``sources`` as the worker gets them) and input files (``inputs``: id
+    -> path of its characters and clips, ``shard_inputs``), the schema version and the code (``fingerprint.code_fingerprint``: every source file and compiled
     extension of the package, so a rerun after any code change rebuilds what the code made)."""
     from .. import __version__, fingerprint
     from ..shards.schema import SCHEMA_VERSION, cgal_version
 
-    blob = json.dumps({"manifest_hash": manifest_hash, "shard": name, "sources": sources,
+    blob = json.dumps({"params_hash": params_hash, "shard": name, "sources": sources, "inputs": inputs,
                        "schema_version": SCHEMA_VERSION, "datagen_version": __version__,
                        "code": fingerprint.code_fingerprint(), "cgal_version": cgal_version()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def shard_inputs(plan, shard) -> dict[str, str]:
+    """id -> path of the characters and clips one shard reads (``character:ID``, ``motion:ID``):
+    what a shard depends on of the collection, so a grown collection keeps the shards it did not
+    change."""
+    out = {}
+    for s in shard.sources:
+        out[f"character:{s.character}"] = plan.characters[s.character]
+        for ref in (s.source, *(p.target for p in s.pairs)):
+            if ref.motion != "rest":
+                out[f"motion:{ref.motion}"] = plan.motions[ref.motion]
+    return dict(sorted(out.items()))
 
 
 def completed_result(out_dir: str | os.PathLike, name: str, task_hash: str, verify: bool = False
@@ -426,11 +439,11 @@ class TaskList(Sequence):
     def __init__(self, plan, out_dir: str, pair_timeout: float, lock: bool = True,
                  lock_timeout: float | None = None, force: bool = False, verify: bool = False):
         self.plan, self.out_dir = plan, str(out_dir)
-        self.manifest_hash = plan.manifest_hash
+        self.params_hash = plan.params_hash
         self.options = {"pair_timeout": pair_timeout, "lock": lock, "lock_timeout": lock_timeout, "force": force,
                         "verify": verify, "failpoints": os.environ.get("DATAGEN_FAILPOINT", "")}
         self.names = [sh.name for sh in plan.shards]
-        self.hashes = [task_hash(self.manifest_hash, sh.name, [s.to_dict() for s in sh.sources])
+        self.hashes = [task_hash(self.params_hash, sh.name, [s.to_dict() for s in sh.sources], shard_inputs(plan, sh))
                        for sh in plan.shards]
         self.n_pairs = [sum(len(s.pairs) for s in sh.sources) for sh in plan.shards]
 
@@ -446,7 +459,7 @@ class TaskList(Sequence):
             name=sh.name, out_dir=self.out_dir, sources=[s.to_dict() for s in sh.sources],
             characters={c: plan.characters[c] for c in chars}, motions={c: plan.motions[c] for c in clips},
             pairs_cfg=m.pairs, motions_cfg=m.motions, strict_weights=m.characters["strict_weights"],
-            geometry=m.geometry, seed=m.seed, manifest_hash=self.manifest_hash, task_hash=self.hashes[i],
+            geometry=m.geometry, seed=m.seed, params_hash=self.params_hash, task_hash=self.hashes[i],
             eval=m.eval_for(sh.split), **self.options)
 
 
@@ -499,7 +512,7 @@ def cmd_build(args) -> int:
 def _provenance(plan) -> dict:
     """What built a folder: recorded in build.json and index.json, checked by the next build."""
     return {"dataset": plan.manifest.dataset["name"], "manifest": str(plan.manifest.path),
-            "manifest_hash": plan.manifest_hash}
+            "manifest_hash": plan.manifest_hash, "params_hash": plan.params_hash}
 
 
 def _previous_provenance(out: Path) -> dict | None:

@@ -14,7 +14,7 @@ With ``point_dtype="float16"`` the point-like float32 arrays (``FLOAT16_FIELDS``
 float16 (0.5 mm quantization on a 1 m character); ``bone_rigid`` and ``to_asset`` keep their dtype.
 
 Schema-level metadata (key ``b"datagen"``, one JSON object) in every file: schema version,
-manifest hash, the shard's task hash, project version, CGAL version, point dtype, the n/a/c sizes
+the build parameters' hash (``params_hash``), the shard's task hash, project version, CGAL version, point dtype, the n/a/c sizes
 and ``target_surface`` (the manifest's ``[geometry] target_surface``: "outer" or "all", where
 ``target_points`` were sampled; "all" for shards written before it was recorded). Shards with the
 evaluation ground truth add ``eval`` = ``{"surface": s, "volume": u, "near": m, "surface_mode":
@@ -74,14 +74,14 @@ class SchemaMeta:
     n_anchors: int = constants.N_ANCHORS
     n_completion: int = constants.N_COMPLETION
     point_dtype: str = "float32"
-    manifest_hash: str = ""
+    params_hash: str = ""  # the build parameters its pairs depend on (plan.Plan.params_hash)
     target_surface: str = "outer"
     task_hash: str = ""   # what exactly the shard was built from (see executors.base.task_hash)
     eval: dict | None = None  # the ground truth's sizes and surface mode; None: no ground truth
 
     def schema(self) -> pa.Schema:
         return arrow_schema(self.n_points, self.n_anchors, self.n_completion, self.point_dtype,
-                            manifest_hash=self.manifest_hash, target_surface=self.target_surface,
+                            params_hash=self.params_hash, target_surface=self.target_surface,
                             task_hash=self.task_hash, eval=self.eval)
 
     @classmethod
@@ -89,7 +89,7 @@ class SchemaMeta:
         """Inverse of ``schema()`` (reads the ``b"datagen"`` metadata); ValueError when absent."""
         meta = schema_metadata(schema)
         return cls(int(meta["n_points"]), int(meta["n_anchors"]), int(meta["n_completion"]),
-                   str(meta["point_dtype"]), str(meta.get("manifest_hash", "")),
+                   str(meta["point_dtype"]), str(meta.get("params_hash", "")),
                    str(meta.get("target_surface", "all")), str(meta.get("task_hash", "")), meta.get("eval"))
 
 
@@ -131,7 +131,7 @@ def stored_dtype(name: str, point_dtype: str) -> str:
 
 def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.N_ANCHORS,
                  n_completion: int = constants.N_COMPLETION, point_dtype: str = "float32",
-                 manifest_hash: str = "", target_surface: str = "outer", task_hash: str = "",
+                 params_hash: str = "", target_surface: str = "outer", task_hash: str = "",
                  eval: dict | None = None) -> pa.Schema:
     """The Arrow schema of a shard for pairs of ``n_points`` points, ``n_anchors`` anchors and
     ``n_completion`` completion anchors, with the ground truth ``eval`` describes (see the module
@@ -159,7 +159,7 @@ def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.
         md = {"kind": spec.kind, "shape": json.dumps(list(shape)), "dtype": dtype, "doc": spec.doc}
         out.append(pa.field(name, typ, nullable=False, metadata=md))
     meta = {
-        "schema_version": SCHEMA_VERSION, "manifest_hash": str(manifest_hash), "task_hash": str(task_hash),
+        "schema_version": SCHEMA_VERSION, "params_hash": str(params_hash), "task_hash": str(task_hash),
         "datagen_version": __version__, "cgal_version": cgal_version(), "point_dtype": point_dtype,
         "n_points": sizes["n"], "n_anchors": sizes["a"], "n_completion": sizes["c"],
         "target_surface": target_surface,

@@ -349,7 +349,7 @@ def _check_index(root: Path, jobs: int = 1) -> tuple[list[Problem], list[tuple[P
             problems.append(Problem(s["path"], None, None, "index",
                                     f"{pf.metadata.num_rows} rows, index.json says {s['rows']}"))
         if pf is not None:
-            problems += _check_provenance(s, pf.schema_arrow, index.get("manifest_hash"))
+            problems += _check_provenance(s, pf.schema_arrow, index.get("params_hash"))
         listed.append((p, str(s["split"])))
     known = {p.resolve() for p, _ in listed}
     for p in on_disk:
@@ -370,14 +370,14 @@ def _check_index(root: Path, jobs: int = 1) -> tuple[list[Problem], list[tuple[P
     return problems, listed
 
 
-def _check_provenance(entry: dict, schema: pa.Schema, manifest_hash: str | None) -> list[Problem]:
-    """The shard's metadata against what index.json says built it (manifest hash, task hash)."""
+def _check_provenance(entry: dict, schema: pa.Schema, params_hash: str | None) -> list[Problem]:
+    """The shard's metadata against what index.json says built it (parameters' hash, task hash)."""
     try:
         meta = schema_metadata(schema)
     except ValueError:
         return []  # reported by the shard's metadata check
     out = []
-    for key, want in (("manifest_hash", manifest_hash), ("task_hash", entry.get("task_hash"))):
+    for key, want in (("params_hash", params_hash), ("task_hash", entry.get("task_hash"))):
         if want and meta.get(key) != want:
             out.append(Problem(entry["path"], None, None, "provenance",
                                f"built with {key} {meta.get(key) or 'none'}, index.json says {want} "
