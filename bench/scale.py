@@ -1,7 +1,8 @@
 """``datagen build`` scaling: pairs per second with 1 and 2 local workers and a 2-worker Dask
-LocalCluster, byte identity of their outputs, and peak RSS per worker.
+LocalCluster, byte identity of their outputs, and peak RSS per worker; then the paper's size
+(``paper_scale``, also alone with ``--paper``).
 
-Manifests: ``manifests/demo.toml`` (50 pairs in 7 shards of up to 8) and a larger variant
+Manifests: ``manifests/demo.toml`` (52 pairs in 10 shards of up to 8) and a larger variant
 written to a temporary folder (the demo with up to 4 source frames per clip instead of 2),
 to show how the fixed costs (start-up, planning, the engine's start) amortize. Each build is the real command line
 (``datagen build MANIFEST --out FRESH_TMP_DIR ... --quiet``) in a subprocess; ``DATAGEN_CACHE``
@@ -18,7 +19,7 @@ pairs are computed); its peak is the largest sampled sum of the two. ``ru_maxrss
 Byte identity: sha256 of every ``.parquet`` file of each output (shards and ``failures.parquet``),
 compared across every run of a manifest.
 
-Usage: ``python bench/scale.py [--reps N] [--demo-only]``.
+Usage: ``python bench/scale.py [--reps N] [--demo-only] [--paper]``.
 """
 
 from __future__ import annotations
@@ -285,15 +286,49 @@ def bench_manifest(name: str, manifest: Path, reps: int, env: dict, scratch: Pat
     return rows, targets
 
 
+def paper_scale(scratch: Path) -> None:
+    """The section ``scale: the paper's size`` (issue 24): planning 10k characters x 20k clips,
+    the coordinator at 60k shards, parts, resume, the clip library and the character cache, each
+    measured by its ``bench/_scale_*.py`` module (also runnable alone)."""
+    from bench import _scale_character, _scale_clips, _scale_coordinator, _scale_plan
+
+    rows = []
+    for name, fn in (("plan", _scale_plan.rows), ("estimate", _scale_plan.estimate_rows),
+                     ("coordinator", _scale_coordinator.rows), ("clips", _scale_clips.rows),
+                     ("character", _scale_character.rows)):
+        folder = scratch / name
+        folder.mkdir(parents=True, exist_ok=True)
+        t = time.perf_counter()
+        rows += fn(folder)
+        print(f"paper scale: {name} in {time.perf_counter() - t:.0f} s", flush=True)
+    body = "\n".join([
+        "Each row from its module: `bench/_scale_plan.py` (plan and growth on its own symlink farm of "
+        "real BVH files, the bytes estimate against a build), `_scale_coordinator.py` (60k-shard plans, "
+        "the rerun's bytes read, parts), `_scale_clips.py` (40 distinct clips, cold and warm cache), "
+        "`_scale_character.py` (Xbot and Xbot subdivided to 786k faces, first and second build). Wall "
+        "and CPU seconds on the 2-core machine other engineers share (load in the rows where it matters).",
+        "",
+        "| what | measured | target | verdict |",
+        "|---|---|---|---|",
+        *rows,
+    ])
+    write_section("scale: the paper's size", body, "python bench/scale.py --paper")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=3, help="alternating repetitions per configuration (default 3)")
     ap.add_argument("--demo-only", action="store_true", help="skip the larger variant")
     ap.add_argument("--quiet-wait", type=float, default=30.0,
                     help="before each run wait up to this many seconds for an idle machine (default 30)")
+    ap.add_argument("--paper", action="store_true", help="only the paper-size section (issue 24)")
     args = ap.parse_args(argv)
     if args.reps < 1:
         raise SystemExit(f"--reps must be >= 1, got {args.reps}")
+    if args.paper:
+        with tempfile.TemporaryDirectory(prefix="bench-paper-") as tmp:
+            paper_scale(Path(tmp))
+        return 0
     rows, targets = [], []
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         scratch = Path(tmp)
@@ -333,6 +368,8 @@ def main(argv: list[str] | None = None) -> int:
     write_section("scale", body, "python bench/scale.py" + (f" --reps {args.reps}" if args.reps != 3 else "")
                   + (" --demo-only" if args.demo_only else "")
                   + (f" --quiet-wait {args.quiet_wait:g}" if args.quiet_wait != 30.0 else ""))
+    with tempfile.TemporaryDirectory(prefix="bench-paper-") as tmp:
+        paper_scale(Path(tmp))
     return 0
 
 
