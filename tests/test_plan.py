@@ -238,3 +238,21 @@ def test_a_grown_collection_rebuilds_only_the_shards_it_changed(tmp_path, clip_f
               for j in (tmp_path / "out" / ".work").glob("*.journal")}
     rebuilt = {n for n, lines in builds.items() if sum(x.startswith("build ") for x in lines) == 2}
     assert rebuilt == {n for n in changed if n in old}  # the other shards were skipped
+
+
+def test_the_shipped_dqs_subset_spreads_over_every_character(tmp_path, clip_files):
+    """manifests/dqs_finetune.toml on 1000 characters: its 20,000 sources (of ~24,000) come from
+    every character, not the first ones in order."""
+    from pathlib import Path
+
+    root = farm(tmp_path, clip_files, 1000, 300)
+    text = (Path(__file__).resolve().parents[1] / "manifests" / "dqs_finetune.toml").read_text()
+    text = text.replace('globs = ["../data/mixamo/characters/*.fbx", "../data/humanrig/**/*.glb"]',
+                        f'globs = ["{root}/chars/*.glb"]')
+    text = text.replace('globs = ["../data/motions/**/*.bvh", "../data/motions/**/*.fbx"]',
+                        f'globs = ["{root}/motions/*.bvh"]')
+    (tmp_path / "dqs.toml").write_text(text)
+    plan = make_plan(load_manifest(tmp_path / "dqs.toml"))
+    train = [s for sh in plan.shards if sh.split == "dqs_train" for s in sh.sources]
+    assert len(train) == 20000
+    assert len({s.character for s in train}) == 990  # every character but the 10 held out for test
