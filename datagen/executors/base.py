@@ -12,8 +12,8 @@ flight is recorded as failed and the shard is rebuilt without it.
 
 A shard is written to a temporary name and renamed when complete, then its completion marker
 (sha256, rows, failed pairs, task hash, the file's identity); ``index.json`` last, by the build
-that finds every shard of the plan complete. The task hash (manifest hash, the shard's pair list,
-schema version, the code's fingerprint) is in the marker and in the file's metadata: a rerun skips
+that finds every shard of the plan complete. The task hash (the build parameters' hash, the
+shard's pair list and input paths, schema version, the code's fingerprint) is in the marker and in the file's metadata: a rerun skips
 a shard when its marker names the same task hash and ``os.stat`` of the file still shows the
 identity it recorded (no byte of the shard is read; ``--verify`` re-hashes too), and rebuilds the
 others. ``--part I/N`` builds the plan's shards I, I+N, I+2N, ... only (a job array's element).
@@ -152,8 +152,9 @@ def is_environment_error(e: BaseException) -> bool:
 def task_hash(params_hash: str, name: str, sources: list[dict], inputs: dict[str, str]) -> str:
     """Hash of what one shard is built from: the build parameters (``Plan.params_hash``), the
     shard's name, pair list (``sources`` as the worker gets them) and input files (``inputs``: id
-    -> path of its characters and clips, ``shard_inputs``), the schema version and the code (``fingerprint.code_fingerprint``: every source file and compiled
-    extension of the package, so a rerun after any code change rebuilds what the code made)."""
+    -> path of its characters and clips, ``shard_inputs``), the schema version and the code
+    (``fingerprint.code_fingerprint``: every source file and compiled extension of the package,
+    so a rerun after any code change rebuilds what the code made)."""
     from .. import __version__, fingerprint
     from ..shards.schema import SCHEMA_VERSION, cgal_version
 
