@@ -12,8 +12,9 @@ OpenMP thread. The cost of a shard is the CPU seconds of its builder process (``
 interpreter start, imports, loads, per-character work, pairs, the write), divided by its 8 pairs;
 best of ``REPS`` repetitions (the two characters alternately, each a first and a second build
 with a fresh cache). Every build of a character must write the same bytes. Also, in this process,
-what a warm shard still builds per character: the skinning operator and the closest-point
-hierarchy (native objects the cache does not hold).
+what a warm shard still does per character: build the skinning operator (not cached) and make the
+closest-point hierarchy from its cached structure (``MeshQuery(..., structure)``; a cold shard
+builds it).
 
 ``rows(scratch)`` returns the markdown rows ``| what | value | target | verdict |`` (bench/scale.py
 puts them in its section); ``python bench/_scale_character.py`` prints them.
@@ -133,10 +134,11 @@ def first_and_second(name: str, character: Path, scratch: Path, rep: int) -> tup
     return cold / PAIRS, warm / PAIRS, [a, b]
 
 
-def uncached_setup(path: Path) -> tuple[float, float]:
-    """CPU seconds of the per-character work a warm shard still does for the character at
-    ``path``: the skinning operator (``pair.Skinner``) and the closest-point hierarchy at the bind
-    pose (``correspond.MeshQuery``), native objects that the cache does not hold."""
+def warm_setup(path: Path) -> tuple[float, float, float]:
+    """CPU seconds of per-character work for the character at ``path``: building the skinning
+    operator (``pair.Skinner``; every shard does), the closest-point hierarchy made from its
+    structure (``correspond.MeshQuery(..., structure)``: what a warm shard does) and built at the
+    bind pose (what a cold shard does)."""
     from datagen.assets.loader import load_character
     from datagen.geometry.correspond import MeshQuery
     from datagen.pair import Skinner
@@ -145,8 +147,10 @@ def uncached_setup(path: Path) -> tuple[float, float]:
     t0 = time.process_time()
     Skinner(c, "lbs")
     t1 = time.process_time()
-    MeshQuery(c.vertices, c.faces)
-    return t1 - t0, time.process_time() - t1
+    structure = MeshQuery(c.vertices, c.faces).structure()
+    t2 = time.process_time()
+    MeshQuery(c.vertices, c.faces, structure)
+    return t1 - t0, time.process_time() - t2, t2 - t1
 
 
 def verdict(ok: bool) -> str:
@@ -175,16 +179,16 @@ def rows(scratch: Path) -> list[str]:
              for label, name, _ in chars]
     out = []
     for (label, c), (_, _, path) in zip(costs, chars):
-        skin, tree = uncached_setup(path)
+        skin, tree, built = warm_setup(path)
         out.append(f"| {label}: CPU s per pair of a shard of {PAIRS} in a fresh process, first build (cold cache) | "
                    f"{c['cold']:.3f} | - | - |")
         out.append(f"| {label}: the same, second build (warm cache) | {c['warm']:.3f} "
                    f"({c['cold'] / c['warm']:.2f}x less) | - | - |")
         out.append(f"| {label}: first and second builds' shards | "
                    f"{'byte-identical' if c['same'] else 'DIFFER'} | byte-identical | {verdict(c['same'])} |")
-        out.append(f"| {label}: per-character work a warm shard still does (native objects, not cached), CPU s | "
-                   f"skinning operator {skin:.2f}, closest-point hierarchy {tree:.2f} ({(skin + tree) / PAIRS:.3f} "
-                   f"per pair) | - | - |")
+        out.append(f"| {label}: per-character work a warm shard still does, CPU s | skinning operator {skin:.2f}, "
+                   f"closest-point hierarchy from its cached structure {tree:.2f} (built: {built:.2f}) "
+                   f"({(skin + tree) / PAIRS:.3f} per pair) | - | - |")
     (_, base), (_, big) = costs
     steady = big["warm"] / base["warm"]
     out.append(f"| 786k / 49k faces per pair, first build | {big['cold'] / base['cold']:.2f}x | - | - |")

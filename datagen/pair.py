@@ -97,18 +97,19 @@ CHARACTER_KIND = "characters"  # the cache's folder of per-character work (``dat
 _PARTS_CODE = (("datagen.geometry.outer",), ("numpy", "scipy"))
 _HIDDEN_CODE = (("datagen.geometry.outer", "datagen._pair_kernels", "datagen.constants"), ("numpy", "scipy", "libigl"))
 _WRAP_INPUT_CODE = (("datagen.wrap", "datagen._pair_kernels", "datagen.constants"), ("numpy",))
+_TREE_CODE = (("datagen.geometry.correspond", "datagen._pair_kernels"), ())
 
 
 class Skinner:
     """Poses one character with one skinning method (the skinning operator is built once per mesh).
 
     ``cache``: the per-character work of the bind pose (:meth:`outer_parts`, :meth:`hidden_faces`,
-    :meth:`wrap_input`) is read from the machine's cache (``$DATAGEN_CACHE/characters``) when an
-    entry is there, else computed and stored, so that later processes posing the same character
-    (a build's other shards) skip it; the values are the same either way. An entry is keyed by the
-    content of the arrays it is computed from (``cache.array_digest``), what the call passes, the
-    fingerprint of the modules that compute it and the versions of the libraries they use
-    (:meth:`_entry`).
+    :meth:`wrap_input`, the closest-point hierarchy of :meth:`mesh_query`) is read from the
+    machine's cache (``$DATAGEN_CACHE/characters``) when an entry is there, else computed and
+    stored, so that later processes posing the same character (a build's other shards) skip it;
+    the values are the same either way. An entry is keyed by the content of the arrays it is
+    computed from (``cache.array_digest``), what the call passes, the fingerprint of the modules
+    that compute it and the versions of the libraries they use (:meth:`_entry`).
     """
 
     def __init__(self, character: Character, method: str, cache: bool = False):
@@ -222,10 +223,21 @@ class Skinner:
 
     def mesh_query(self, vertices: np.ndarray) -> correspond.MeshQuery:
         """Closest points on the mesh posed as ``vertices`` (v, 3): the hierarchy built at the bind
-        pose on first use, refitted to each pose (one query object: a Skinner serves one thread)."""
-        if self._query is None:
-            self._query = correspond.MeshQuery(self.character.vertices, self.character.faces)
-        return self._query.refit(vertices)
+        pose (its structure, ``MeshQuery.structure``, is a cache entry) on first use, refitted to
+        each pose (one query object: a Skinner serves one thread)."""
+        if self._query is not None:
+            return self._query.refit(vertices)
+        c = self.character
+        built = []  # the query built at the bind pose, when the structure is not read
+
+        def build():
+            built.append(correspond.MeshQuery(c.vertices, c.faces))
+            return built[0].structure()
+
+        structure = self._entry("closest_point_tree", ("mesh",), _TREE_CODE, build,
+                                {"order": ("i", (len(c.faces),)), "nodes": ("i", (None, 2))})
+        self._query = built[0].refit(vertices) if built else correspond.MeshQuery(vertices, c.faces, structure)
+        return self._query
 
 
 @dataclass(slots=True, eq=False)

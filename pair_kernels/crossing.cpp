@@ -27,6 +27,8 @@ inline int edge_sign(const double* a, const double* b, double qu, double qv, dou
 // bounds of the depth of its depth bucket and every later one, for a ray along +axis and -axis (2)
 constexpr int kStride = 15;
 constexpr std::int64_t kDepthBuckets = 1024;
+// per triangle and ray direction, in depth-bucket order: its slot and cell range (4)
+constexpr std::int64_t kSorted = 5;
 
 constexpr std::int64_t kMaxCellsPerAxis = 4096;
 constexpr std::int64_t kMaxEntriesPerFace = 64;
@@ -136,10 +138,11 @@ void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const 
   // it; t[13] and t[14] hold those bounds
   const std::int32_t n_buckets = static_cast<std::int32_t>(std::clamp<std::int64_t>(n_faces, 1, kDepthBuckets));
   const double w_lo = lo[axis_], w_scale = hi[axis_] > lo[axis_] ? n_buckets / (hi[axis_] - lo[axis_]) : 0.0;
-  std::vector<std::int32_t>&bucket = scratch_.bucket, &bucket_first = scratch_.bucket_first, &order = scratch_.order,
+  std::vector<std::int32_t>&bucket = scratch_.bucket, &bucket_first = scratch_.bucket_first, &sorted = scratch_.sorted,
                             &next = scratch_.next;
   std::vector<double>& reach = scratch_.reach;
-  bucket.resize(2 * n_faces), bucket_first.resize(2 * (n_buckets + 1)), order.resize(2 * n_faces), reach.resize(2 * n_buckets);
+  bucket.resize(2 * n_faces), bucket_first.resize(2 * (n_buckets + 1)), reach.resize(2 * n_buckets);
+  sorted.resize(2 * kSorted * n_faces);
   for (int dir = 0; dir < 2; ++dir) {  // 0: +axis, farthest first; 1: -axis, nearest first
     std::int32_t* bucket_d = &bucket[dir * n_faces];
     std::int32_t* first_d = &bucket_first[dir * (n_buckets + 1)];
@@ -156,7 +159,11 @@ void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const 
     }
     for (std::int32_t b = n_buckets - 1; b > 0; --b) reach_d[b - 1] = std::max(reach_d[b - 1], reach_d[b]);  // and every later bucket
     for (std::int32_t b = 0; b < n_buckets; ++b) first_d[b + 1] += first_d[b];
-    for (std::int64_t f = 0; f < n_faces; ++f) order[dir * n_faces + first_d[bucket_d[f]]++] = static_cast<std::int32_t>(f);
+    for (std::int64_t f = 0; f < n_faces; ++f) {  // what the cell lists need, in bucket order (read in order below)
+      std::int32_t* o = &sorted[kSorted * (dir * n_faces + first_d[bucket_d[f]]++)];
+      o[0] = slot[f];
+      std::copy(&range[4 * f], &range[4 * f + 4], o + 1);
+    }
   }
   tri_.resize(kStride * n_faces);
   for (std::int64_t f = 0; f < n_faces; ++f) {
@@ -177,10 +184,10 @@ void CrossingGrid::build(const double* vertices, std::int64_t n_vertices, const 
     items.resize(count.back());
     next.assign(start_.begin(), start_.end() - 1);
     for (std::int64_t k = 0; k < n_faces; ++k) {
-      const std::int32_t f = order[dir * n_faces + k];
-      const std::int32_t* r = &range[4 * f];
+      const std::int32_t* o = &sorted[kSorted * (dir * n_faces + k)];
+      const std::int32_t* r = o + 1;
       for (std::int32_t i = r[0]; i <= r[1]; ++i)
-        for (std::int32_t j = r[2]; j <= r[3]; ++j) items[next[static_cast<std::size_t>(i) * nv_ + j]++] = slot[f];
+        for (std::int32_t j = r[2]; j <= r[3]; ++j) items[next[static_cast<std::size_t>(i) * nv_ + j]++] = o[0];
     }
   }
 }

@@ -34,7 +34,7 @@ class CrossingGrid {
   CrossingGrid(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces);
 
   // the same for new vertices and faces (a mesh in another pose), reusing this grid's buffers: a
-  // dense mesh's grid is ~200 B per face, which fresh allocations would page in on every build.
+  // dense mesh's grid is ~250 B per face, which fresh allocations would page in on every build.
   // queries > 0: about how many queries will follow; the grid then has at most about that many
   // cells (one per four faces otherwise): on a dense mesh a finer grid costs more to build than
   // its queries save
@@ -59,7 +59,7 @@ class CrossingGrid {
   std::vector<double> mid_;            // per cell the middle of its triangles' depths
   struct Scratch {                     // the build's working arrays, kept for the next build
     std::vector<double> box, cell_lo, cell_hi, reach;
-    std::vector<std::int32_t> range, count, first, slot, bucket, bucket_first, order, next;
+    std::vector<std::int32_t> range, count, first, slot, bucket, bucket_first, sorted, next;
   } scratch_;
 };
 

@@ -13,6 +13,9 @@ namespace {
 constexpr int kLeafSize = 4;
 constexpr int kBins = 16;
 constexpr int kMaxSahDepth = 48;  // below it, median halves: depth < 48 + 31 < the traversal stack
+constexpr int kMaxDepth = kMaxSahDepth + 31;  // deepest node of a built hierarchy (< 2^31 faces)
+constexpr int kStack = 128;                   // traversal stack: holds depth + 1 entries at most
+static_assert(kMaxDepth + 1 < kStack, "the traversal stack must hold the deepest path");
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
 inline double dot(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
@@ -158,6 +161,55 @@ TriangleBVH::TriangleBVH(const double* vertices, std::int64_t n_vertices, const 
   refit(vertices);
 }
 
+TriangleBVH::TriangleBVH(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces,
+                         std::int64_t n_faces, const std::int32_t* order, const std::int32_t* nodes,
+                         std::int64_t n_nodes)
+    : n_vertices_(n_vertices), n_faces_(n_faces), faces_(faces, faces + 3 * n_faces), order_(order, order + n_faces) {
+  if (n_faces < 1) throw std::invalid_argument("mesh has no faces");
+  if (n_faces > std::numeric_limits<std::int32_t>::max() / 2) throw std::invalid_argument("too many faces");
+  if (n_nodes < 1 || n_nodes > 2 * n_faces) throw std::invalid_argument("structure: node count outside [1, 2 faces]");
+  nodes_.resize(n_nodes);
+  for (std::int64_t i = 0; i < n_nodes; ++i) nodes_[i].first = nodes[2 * i], nodes_[i].count = nodes[2 * i + 1];
+  check_structure();
+  tri_.resize(9 * n_faces);
+  refit(vertices);
+}
+
+void TriangleBVH::check_structure() const {
+  std::vector<bool> seen(n_faces_, false);
+  for (std::int32_t f : order_) {
+    if (f < 0 || f >= n_faces_ || seen[f]) throw std::invalid_argument("structure: order is not a permutation of the faces");
+    seen[f] = true;
+  }
+  // depth-first from the root: nodes must come in id order, leaves in slot order
+  std::int64_t next_node = 0, next_slot = 0, n_nodes = static_cast<std::int64_t>(nodes_.size());
+  std::vector<std::pair<std::int32_t, int>> todo = {{0, 0}};  // (node, depth)
+  while (!todo.empty()) {
+    auto [id, depth] = todo.back();
+    todo.pop_back();
+    if (id != next_node++ || id >= n_nodes) throw std::invalid_argument("structure: nodes are not depth-first");
+    if (depth > kMaxDepth) throw std::invalid_argument("structure: deeper than a built hierarchy");
+    const Node& nd = nodes_[id];
+    if (nd.count < 0 || nd.count > kLeafSize) throw std::invalid_argument("structure: a count outside [0, 4]");
+    if (nd.count > 0) {
+      if (nd.first != next_slot) throw std::invalid_argument("structure: leaves out of slot order");
+      next_slot += nd.count;
+      continue;
+    }
+    if (nd.first <= id + 1 || nd.first >= n_nodes)
+      throw std::invalid_argument("structure: an inner node's right child is out of range");
+    todo.push_back({nd.first, depth + 1});
+    todo.push_back({id + 1, depth + 1});
+  }
+  if (next_node != n_nodes || next_slot != n_faces_)
+    throw std::invalid_argument("structure: nodes or slots not covered once");
+}
+
+void TriangleBVH::structure(std::int32_t* order, std::int32_t* nodes) const {
+  std::copy(order_.begin(), order_.end(), order);
+  for (std::size_t i = 0; i < nodes_.size(); ++i) nodes[2 * i] = nodes_[i].first, nodes[2 * i + 1] = nodes_[i].count;
+}
+
 std::int32_t TriangleBVH::build(std::vector<std::int32_t>& slots, const std::vector<double>& centroid,
                                 const std::vector<double>& lo, const std::vector<double>& hi, std::int32_t begin,
                                 std::int32_t end, int depth) {
@@ -275,7 +327,7 @@ void TriangleBVH::closest(const double* queries, std::int64_t n, std::int64_t* f
   }
   std::sort(keys.begin(), keys.end());
 
-  std::pair<std::int32_t, double> stack[128];  // (node, squared distance to its box)
+  std::pair<std::int32_t, double> stack[kStack];  // (node, squared distance to its box)
   std::int64_t prev = -1;
   for (const auto& key : keys) {
     std::int64_t i = key.second;

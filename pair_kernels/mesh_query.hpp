@@ -1,6 +1,8 @@
 // Exact closest points on a triangle mesh: a bounding-volume hierarchy over the triangles, built
 // once for a mesh's connectivity (binned surface-area heuristic on the first vertex positions)
-// and refitted to each new set of vertex positions (a posed character) in linear time.
+// and refitted to each new set of vertex positions (a posed character) in linear time. Its
+// structure (triangle order and nodes, not the bounds: a refit recomputes them) can be exported
+// and imported, so that a hierarchy built once serves other processes.
 #pragma once
 
 #include <cstdint>
@@ -12,6 +14,15 @@ class TriangleBVH {
  public:
   // faces: f*3 vertex indices into a vertex array of n_vertices rows; vertices: n_vertices*3.
   TriangleBVH(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces);
+
+  // The hierarchy whose structure (structure() of a TriangleBVH of these faces, built on any
+  // positions) is given, fitted to vertices: the same object as that one refitted to them.
+  // order: n_faces slot -> face; nodes: n_nodes*2 (first, count) as in Node below.
+  // std::invalid_argument when they are not such a structure (order not a permutation of the
+  // faces; nodes not depth-first with leaves of 1..4 triangles in slot order, or deeper than a
+  // built hierarchy can be).
+  TriangleBVH(const double* vertices, std::int64_t n_vertices, const std::int64_t* faces, std::int64_t n_faces,
+              const std::int32_t* order, const std::int32_t* nodes, std::int64_t n_nodes);
 
   // new vertex positions (same count), bounds recomputed bottom-up; the hierarchy is kept
   void refit(const double* vertices);
@@ -26,6 +37,10 @@ class TriangleBVH {
 
   std::int64_t n_vertices() const { return n_vertices_; }
   std::int64_t n_faces() const { return n_faces_; }
+  std::int64_t n_nodes() const { return static_cast<std::int64_t>(nodes_.size()); }
+
+  // The structure: order (n_faces) slot -> face; nodes (n_nodes*2) (first, count) per node.
+  void structure(std::int32_t* order, std::int32_t* nodes) const;
 
  private:
   struct Node {
@@ -37,6 +52,7 @@ class TriangleBVH {
                      const std::vector<double>& lo, const std::vector<double>& hi, std::int32_t begin,
                      std::int32_t end, int depth);
   void load_triangles(const double* vertices);
+  void check_structure() const;
 
   std::int64_t n_vertices_, n_faces_;
   std::vector<std::int64_t> faces_;   // f*3

@@ -103,6 +103,34 @@ NB_MODULE(_pair_kernels, m) {
           },
           nb::arg("vertices"), nb::arg("faces"))
       .def(
+          "__init__",
+          [](TriangleBVH* self, In<double, -1, 3> vertices, In<std::int64_t, -1, 3> faces, In<std::int32_t, -1> order,
+             In<std::int32_t, -1, 2> nodes) {
+            std::int64_t nv = static_cast<std::int64_t>(vertices.shape(0));
+            check_faces(faces, nv);
+            if (faces.shape(0) == 0) fail("mesh has no faces to query");
+            if (order.shape(0) != faces.shape(0)) fail("order must hold one slot per face");
+            nb::gil_scoped_release release;  // std::invalid_argument (a foreign structure): ValueError
+            new (self) TriangleBVH(vertices.data(), nv, faces.data(), static_cast<std::int64_t>(faces.shape(0)),
+                                   order.data(), nodes.data(), static_cast<std::int64_t>(nodes.shape(0)));
+          },
+          nb::arg("vertices"), nb::arg("faces"), nb::arg("order"), nb::arg("nodes"),
+          "The hierarchy of structure() (order (f,) int32, nodes (n, 2) int32) of these faces, fitted to vertices.")
+      .def(
+          "structure",
+          [](const TriangleBVH& self) {
+            auto order = empty<std::int32_t>({static_cast<std::size_t>(self.n_faces())});
+            auto nodes = empty<std::int32_t>({static_cast<std::size_t>(self.n_nodes()), 2});
+            {
+              nb::gil_scoped_release release;
+              self.structure(order.data(), nodes.data());
+            }
+            return std::make_pair(order, nodes);
+          },
+          "The hierarchy without its bounds -> (order (f,) int32 slot -> face, nodes (n, 2) int32 (first, count): "
+          "depth-first, an inner node's left child next, count 0 and first its right child; a leaf's first slot "
+          "and count).")
+      .def(
           "refit",
           [](TriangleBVH& self, In<double, -1, 3> vertices) {
             if (static_cast<std::int64_t>(vertices.shape(0)) != self.n_vertices())

@@ -1,5 +1,6 @@
 """The character cache (issue 24): the per-character work of the bind pose (closed parts, hidden
-faces, the simplified wrap input) and loaded characters kept in ``$DATAGEN_CACHE/characters``.
+faces, the simplified wrap input, the closest-point hierarchy) and loaded characters kept in
+``$DATAGEN_CACHE/characters``.
 
 A synthetic character of overlapping closed parts (a faceted sphere holding a small one, hidden,
 and a third on a second joint half inside it) exercises every entry; Xbot (real data) the loader
@@ -23,7 +24,7 @@ from datagen import cache, pair
 from datagen.assets import fbx, gltf, loader
 from datagen.assets.character import Character
 from datagen.assets.procedural import write_character
-from datagen.geometry import outer
+from datagen.geometry import correspond, outer
 from datagen.pair import CHARACTER_KIND, PairParams, Skinner, make_pair, make_source
 from datagen.poses import identity_pose
 
@@ -98,8 +99,9 @@ def _entries(root: Path) -> list[Path]:
 
 @pytest.fixture
 def counted(monkeypatch) -> dict[str, int]:
-    """Calls of the per-character computations (and of the glTF / FBX readers) from now on."""
-    calls = {"parts": 0, "hidden": 0, "simplify": 0, "gltf": 0, "fbx": 0}
+    """Calls of the per-character computations (and of the glTF / FBX readers) from now on;
+    "tree": closest-point hierarchies built (not made from a structure)."""
+    calls = {"parts": 0, "hidden": 0, "simplify": 0, "tree": 0, "gltf": 0, "fbx": 0}
 
     def count(name, fn):
         def wrapped(*a, **k):
@@ -107,8 +109,14 @@ def counted(monkeypatch) -> dict[str, int]:
             return fn(*a, **k)
         return wrapped
 
-    parts_init = outer.ClosedParts.__init__
+    parts_init, query_init = outer.ClosedParts.__init__, correspond.MeshQuery.__init__
+
+    def tree_init(self, vertices, faces, structure=None):
+        calls["tree"] += structure is None
+        query_init(self, vertices, faces, structure)
+
     monkeypatch.setattr(outer.ClosedParts, "__init__", count("parts", parts_init))
+    monkeypatch.setattr(correspond.MeshQuery, "__init__", tree_init)
     monkeypatch.setattr(outer, "bind_hidden_faces", count("hidden", outer.bind_hidden_faces))
     monkeypatch.setattr(pair, "simplified_input", count("simplify", pair.simplified_input))
     monkeypatch.setattr(gltf, "load_gltf", count("gltf", gltf.load_gltf))
@@ -123,7 +131,7 @@ def test_warm_records_are_the_cold_and_uncached_ones_bit_for_bit(spheres, cache_
     rec_plain = _record(plain)
     assert not _entries(cache_dir)
     rec_cold = _record(Skinner(spheres, "lbs", cache=True))
-    assert len(_entries(cache_dir)) == 3  # closed parts, hidden faces, wrap input
+    assert len(_entries(cache_dir)) == 4  # closed parts, hidden faces, wrap input, closest-point tree
     before = dict(counted)
     warm = Skinner(spheres, "lbs", cache=True)
     rec_warm = _record(warm)
@@ -135,6 +143,13 @@ def test_warm_records_are_the_cold_and_uncached_ones_bit_for_bit(spheres, cache_
     for name in ("rep", "closed", "part", "open", "closed_faces", "_dup"):
         a, b = getattr(warm.outer_parts(), name), getattr(plain.outer_parts(), name)
         assert a.dtype == b.dtype and np.array_equal(a, b), name
+    posed = spheres.vertices * 1.1 + np.sin(spheres.vertices)  # any pose: a refit of the bind-pose tree
+    warm_query, plain_query = warm.mesh_query(posed), plain.mesh_query(posed)
+    queries = np.random.default_rng(2).normal(size=(3000, 3))
+    for a, b in zip(warm_query.closest(queries), plain_query.closest(queries)):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    for name, a in plain_query.structure().items():
+        assert np.array_equal(warm_query.structure()[name], a), name
     # a DQS Skinner shares the entries (none depends on the skinning method)
     _record(Skinner(spheres, "dqs", cache=True), skinning="dqs")
     assert counted == before
@@ -195,7 +210,7 @@ def test_a_damaged_entry_is_rebuilt_never_trusted(damage, spheres, tmp_path, cac
     loader.load_character(path, cache=True)
     rec = _record(Skinner(spheres, "lbs", cache=True))
     entries = _entries(cache_dir)
-    assert len(entries) == 4
+    assert len(entries) == 5
     for e in entries:
         if damage == "truncated":
             e.write_bytes(e.read_bytes()[:len(e.read_bytes()) // 2])
@@ -208,7 +223,8 @@ def test_a_damaged_entry_is_rebuilt_never_trusted(damage, spheres, tmp_path, cac
     before = dict(counted)
     _assert_same(rec, _record(Skinner(spheres, "lbs", cache=True)))
     _assert_same(loader.load_character(path), loader.load_character(path, cache=True))
-    assert {k: counted[k] - before[k] for k in counted} == {"parts": 1, "hidden": 1, "simplify": 1, "gltf": 2, "fbx": 0}
+    assert {k: counted[k] - before[k] for k in counted} == {"parts": 1, "hidden": 1, "simplify": 1, "tree": 1, "gltf": 2,
+                                                             "fbx": 0}
     # rebuilt in place: every entry verifies again and is read from now on
     assert _entries(cache_dir) == entries
     assert all(cache.load(CHARACTER_KIND, e.stem) is not None for e in entries)
@@ -220,27 +236,30 @@ def test_a_damaged_entry_is_rebuilt_never_trusted(damage, spheres, tmp_path, cac
 
 # ----------------------------------------------------------------------------- keys miss
 def test_a_changed_input_parameter_or_code_misses(spheres, cache_dir, counted, monkeypatch):
+    def work():  # (closed parts, hidden faces, simplified inputs, closest-point trees) computed so far
+        return counted["parts"], counted["hidden"], counted["simplify"], counted["tree"]
+
     _record(Skinner(spheres, "lbs", cache=True))
-    assert (counted["parts"], counted["hidden"], counted["simplify"]) == (1, 1, 1)
-    # the wrap's offset: a new simplified input, the parts and hidden faces are still those
+    assert work() == (1, 1, 1, 1)
+    # the wrap's offset: a new simplified input, the parts, hidden faces and tree are still those
     _assert_same(_record(Skinner(spheres, "lbs"), offset=0.004),
                  _record(Skinner(spheres, "lbs", cache=True), offset=0.004))
-    assert (counted["parts"], counted["hidden"], counted["simplify"]) == (2, 2, 3)
+    assert work() == (2, 2, 3, 2)
     # other skin weights: a new simplified input only
     joints, weights = spheres.skin_joints, spheres.skin_weights
     reweighted = dataclasses.replace(spheres, skin_joints=np.c_[joints, np.zeros_like(joints)],
                                      skin_weights=np.c_[weights * 0.5, weights * 0.5])
     _assert_same(_record(Skinner(reweighted, "lbs")), _record(Skinner(reweighted, "lbs", cache=True)))
-    assert (counted["parts"], counted["hidden"], counted["simplify"]) == (3, 3, 5)
+    assert work() == (3, 3, 5, 3)
     # moved vertices: everything anew
     moved = dataclasses.replace(spheres, vertices=spheres.vertices * 1.01)
     _assert_same(_record(Skinner(moved, "lbs")), _record(Skinner(moved, "lbs", cache=True)))
-    assert (counted["parts"], counted["hidden"], counted["simplify"]) == (5, 5, 7)
+    assert work() == (5, 5, 7, 5)
     # the code that computes the entries
     monkeypatch.setattr(pair, "fingerprint", lambda *modules: "edited")
     _record(Skinner(spheres, "lbs", cache=True))
-    assert (counted["parts"], counted["hidden"], counted["simplify"]) == (6, 6, 8)
-    assert len(_entries(cache_dir)) == 11
+    assert work() == (6, 6, 8, 6)
+    assert len(_entries(cache_dir)) == 14
 
 
 @pytest.mark.parametrize("change", [dict(wrap_simplify_faces=0), dict(wrap_simplify_faces=100_000),
@@ -283,7 +302,8 @@ FILL = textwrap.dedent("""
     for _ in range(20):  # both fill the same entries at once, then read them back
         sk = Skinner(load_character(glb, cache=True), "lbs", cache=True)
         kept, faces = sk.wrap_input(1000, 0.001)
-        arrays = {"hidden": sk.hidden_faces(), "kept": kept, "faces": faces, **sk.outer_parts().arrays()}
+        arrays = {"hidden": sk.hidden_faces(), "kept": kept, "faces": faces, **sk.outer_parts().arrays(),
+                  **sk.mesh_query(sk.character.vertices).structure()}
         for e in sorted(Path(cache.cache_root(), CHARACTER_KIND).glob("*/*.arrays")):
             cache.store(CHARACTER_KIND, e.stem, cache.load(CHARACTER_KIND, e.stem))  # rewrite while the other reads
     np.savez(out, **arrays)
@@ -309,14 +329,15 @@ def test_two_processes_filling_one_entry_at_once_are_safe(spheres, tmp_path, cac
     assert [p.returncode for p in procs] == [0, 0], errors
     sk = Skinner(loader.load_character(glb), "lbs")
     kept, faces = sk.wrap_input(1000, 0.001)
-    want = {"hidden": sk.hidden_faces(), "kept": kept, "faces": faces, **sk.outer_parts().arrays()}
+    want = {"hidden": sk.hidden_faces(), "kept": kept, "faces": faces, **sk.outer_parts().arrays(),
+            **sk.mesh_query(sk.character.vertices).structure()}
     for i in range(2):
         with np.load(tmp_path / f"out{i}.npz") as got:
             assert set(got.files) == set(want)
             for name, a in want.items():
                 assert got[name].dtype == a.dtype and np.array_equal(got[name], a), name
     entries = _entries(cache_dir)
-    assert len(entries) == 4 and all(cache.load(CHARACTER_KIND, e.stem) is not None for e in entries)
+    assert len(entries) == 5 and all(cache.load(CHARACTER_KIND, e.stem) is not None for e in entries)
     assert not [p for p in (cache_dir / CHARACTER_KIND).rglob("*") if p.is_file() and p.suffix != ".arrays"]
 
 
@@ -350,7 +371,7 @@ def test_a_warm_build_writes_the_cold_builds_bytes_and_rewrites_no_entry(tmp_pat
     m.write_text(XBOT_MANIFEST.format(xbot=str(xbot), clip=str(clip)))
     assert cli(["build", str(m), "--out", str(tmp_path / "cold"), "--quiet"]) == 0
     entries = _entries(cache_dir)
-    assert len(entries) == 4  # the loaded character, closed parts, hidden faces, wrap input (49k >= 40k faces)
+    assert len(entries) == 5  # the loaded character, closed parts, hidden faces, wrap input (49k >= 40k faces), tree
     stamps = {e: e.stat().st_mtime_ns for e in entries}
     assert cli(["build", str(m), "--out", str(tmp_path / "warm"), "--quiet"]) == 0
     assert {e: e.stat().st_mtime_ns for e in _entries(cache_dir)} == stamps

@@ -131,6 +131,104 @@ def test_closest_points_lowest_face_on_ties_and_refit_equals_build():
         assert np.array_equal(x, y)
 
 
+def _posed_sphere(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An icosphere (5120 faces) and the same faces in a smooth random "pose": (bind (v, 3),
+    faces (f, 3) int64, posed (v, 3))."""
+    m = trimesh.creation.icosphere(4)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+    rng = np.random.default_rng(seed)
+    posed = v * rng.uniform(0.5, 1.5, 3) + 0.3 * np.sin(3 * v[:, [1, 2, 0]]) + rng.normal(size=v.shape) * 1e-3
+    return v, f, posed
+
+
+def _chain(n_faces: int) -> dict[str, np.ndarray]:
+    """A valid but degenerate structure: each inner node's left child a one-face leaf (depth
+    n_faces - 1), faces in reverse order."""
+    nodes = np.zeros((2 * n_faces - 1, 2), np.int32)
+    inner = np.arange(n_faces - 1)
+    nodes[2 * inner] = np.c_[2 * inner + 2, np.zeros_like(inner)]  # right child, count 0
+    nodes[2 * inner + 1] = np.c_[inner, np.ones_like(inner)]  # a leaf: its slot, one face
+    nodes[-1] = (n_faces - 1, 1)
+    return {"order": np.arange(n_faces, dtype=np.int32)[::-1].copy(), "nodes": nodes}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_tree_from_its_structure_answers_as_the_built_one(seed):
+    """The structure exported at the bind pose, imported at a pose: the answers of the built tree
+    refitted to the pose and of a tree built at the pose, bit for bit (and the same structure)."""
+    v, f, posed = _posed_sphere(seed)
+    built = MeshQuery(v, f)
+    structure = built.structure()
+    assert structure["order"].dtype == structure["nodes"].dtype == np.int32
+    assert np.array_equal(np.sort(structure["order"]), np.arange(len(f)))
+    imported = MeshQuery(posed, f, structure)
+    for name, a in imported.structure().items():
+        assert np.array_equal(a, structure[name]), name
+    rng = np.random.default_rng(seed + 5)
+    queries = np.concatenate([rng.normal(size=(4000, 3)) * 1.5, posed[rng.choice(len(v), 500)]])  # on vertices: ties
+    want = MeshQuery(posed, f).closest(queries)
+    for got in (imported.closest(queries), built.refit(posed).closest(queries),
+                MeshQuery(v, f, structure).refit(posed).closest(queries)):
+        for a, b in zip(got, want):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def test_any_valid_structure_gives_the_exact_answers():
+    m = trimesh.creation.icosphere(1)  # 80 faces: a chain of depth 79, the deepest a structure may be
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+    queries = np.random.default_rng(3).normal(size=(500, 3))
+    for a, b in zip(MeshQuery(v, f, _chain(len(f))).closest(queries), MeshQuery(v, f).closest(queries)):
+        assert np.array_equal(a, b)
+
+
+def _broken(structure: dict[str, np.ndarray], what: str) -> dict[str, np.ndarray]:
+    """``structure`` (of a tree of more than one node) damaged as ``what`` says."""
+    order, nodes = structure["order"].copy(), structure["nodes"].copy()
+    inner = np.flatnonzero(nodes[:, 1] == 0)
+    leaf = np.flatnonzero(nodes[:, 1] > 0)
+    if what == "duplicate face":
+        order[1] = order[0]
+    elif what == "face out of range":
+        order[0] = len(order)
+    elif what == "short order":
+        order = order[:-1]
+    elif what == "right child out of range":
+        nodes[inner[-1], 0] = len(nodes)
+    elif what == "right child is the left one":
+        nodes[inner[0], 0] = inner[0] + 1
+    elif what == "right child a node further":
+        nodes[inner[0], 0] += 1
+    elif what == "leaf out of slot order":
+        nodes[leaf[1], 0] += 1
+    elif what == "big leaf":
+        nodes[leaf[-1], 1] = 5
+    elif what == "negative count":
+        nodes[inner[0], 1] = -1
+    elif what == "missing node":
+        nodes = nodes[:-1]
+    elif what == "extra node":
+        nodes = np.r_[nodes, [[0, 1]]].astype(np.int32)
+    elif what == "no nodes":
+        nodes = nodes[:0]
+    return {"order": order, "nodes": nodes}
+
+
+@pytest.mark.parametrize("what", ["duplicate face", "face out of range", "short order", "right child out of range",
+                                  "right child is the left one", "right child a node further",
+                                  "leaf out of slot order", "big leaf", "negative count", "missing node",
+                                  "extra node", "no nodes", "too deep"])
+def test_a_structure_that_is_not_a_tree_of_the_faces_is_refused(what):
+    m = trimesh.creation.icosphere(2)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+    if what == "too deep":  # a chain over 81 faces: depth 80, deeper than any build (and its traversal stack)
+        f = f[:81]
+        structure = _chain(len(f))
+    else:
+        structure = _broken(MeshQuery(v, f).structure(), what)
+    with pytest.raises(ValueError):
+        MeshQuery(v, f, structure)
+
+
 def test_draws_are_the_inverse_cdf_of_the_numpy_formulation():
     m = trimesh.creation.icosphere(3)
     v, f = np.asarray(m.vertices) * np.random.default_rng(2).uniform(0.2, 2.0, 3), np.asarray(m.faces)

@@ -4,8 +4,10 @@ Closest points come from a bounding-volume hierarchy over the triangles (``pair_
 mesh_query.cpp``): exact point-triangle distances (Ericson's Voronoi-region walk), the lowest
 face index among exact ties, so the answer does not depend on the traversal. The hierarchy is
 built once per mesh connectivity and refitted to each pose (:meth:`MeshQuery.refit`: a
-character's posed sources reuse the tree built at its bind pose). ``trimesh.proximity.closest_point``
-is not used: it is ~10x slower and ties candidates within an absolute 1e-8, which picks a wrong
+character's posed sources reuse the tree built at its bind pose); its structure (without the
+bounds, which a refit recomputes) is a pair of arrays (:meth:`MeshQuery.structure`) from which
+another process makes the same tree (``MeshQuery(vertices, faces, structure)``).
+``trimesh.proximity.closest_point`` is not used: it is ~10x slower and ties candidates within an absolute 1e-8, which picks a wrong
 triangle for ~9 % of the queries on a small-unit mesh such as Xbot as trimesh loads it (1.8 cm
 tall).
 
@@ -73,15 +75,28 @@ class MeshQuery:
     ----------
     vertices : (v, 3) float
     faces : (f, 3) int
+    structure : the hierarchy to use (:meth:`structure` of a ``MeshQuery`` of these faces, built
+      on any positions), fitted to ``vertices``: the answers are those of that query refitted to
+      them (ValueError when it is not a structure over these faces). None: built here.
 
     One posed source mesh is queried several times (surface samples, anchors): build one
     ``MeshQuery`` and call :meth:`closest` for each query set; for the same faces in another
     pose, :meth:`refit` the vertices instead of building anew.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, structure: dict[str, np.ndarray] | None = None):
         self.vertices, self.faces = _as_mesh(vertices, faces)
-        self._tree = _pair_kernels.TriangleBVH(self.vertices, self.faces)
+        if structure is None:
+            self._tree = _pair_kernels.TriangleBVH(self.vertices, self.faces)
+        else:
+            order, nodes = (np.ascontiguousarray(structure[k], dtype=np.int32) for k in ("order", "nodes"))
+            self._tree = _pair_kernels.TriangleBVH(self.vertices, self.faces, order, nodes)
+
+    def structure(self) -> dict[str, np.ndarray]:
+        """The hierarchy without its bounds: ``order`` (f,) int32 (slot -> face), ``nodes`` (n, 2)
+        int32 (depth-first; per node its right child and 0, or for a leaf its first slot and count)."""
+        order, nodes = self._tree.structure()
+        return {"order": np.asarray(order), "nodes": np.asarray(nodes)}
 
     def refit(self, vertices: np.ndarray) -> "MeshQuery":
         """New positions (v, 3) float of the same vertices (a pose): the hierarchy is kept, its
