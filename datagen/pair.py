@@ -236,7 +236,13 @@ class Skinner:
 
         structure = self._entry("closest_point_tree", ("mesh",), _TREE_CODE, build,
                                 {"order": ("i", (len(c.faces),)), "nodes": ("i", (None, 2))})
-        self._query = built[0].refit(vertices) if built else correspond.MeshQuery(vertices, c.faces, structure)
+        if not built:
+            try:
+                self._query = correspond.MeshQuery(vertices, c.faces, structure)
+                return self._query
+            except ValueError:  # an entry that verifies but is no valid tree (a bug's): never trusted
+                build()
+        self._query = built[0].refit(vertices)
         return self._query
 
 
