@@ -46,6 +46,9 @@ Schema (every key optional unless marked; unknown keys are errors)::
                      (meshes with at least this many faces are wrapped simplified within a quarter
                       offset, inside regions skinned alike, ``wrap.simplified_input``; 0: never)
                  point_dtype = "float32" | "float16"
+                 projection = "cylinder" | "line"
+                     (where source_proj lies: on the bone's cylinder, the paper's model, or at the
+                      closest point of the bone's segment, the ablation's skeleton as lines)
                  target_surface = "outer" | "all"
                      (where target_points and hence completion_anchors are sampled: "outer" skips
                       the character's faces hidden inside other parts at the bind pose,
@@ -96,7 +99,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
                  "wrap_simplify_faces": ((int,), constants.WRAP_SIMPLIFY_FACES),
                  "radius_ratio": ((float,), constants.CYLINDER_RADIUS_RATIO),
                  "extent": ((float,), constants.EXTENT), "point_dtype": ((str,), "float32"),
-                 "target_surface": ((str,), "outer")},
+                 "target_surface": ((str,), "outer"), "projection": ((str,), "cylinder")},
     "shards": {"pairs_per_shard": ((int,), 64)},
     "eval": {"splits": ((list,), []), "surface": ((int,), constants.EVAL_SURFACE),
              "volume": ((int,), constants.EVAL_VOLUME), "near": ((int,), 0), "surface_mode": ((str,), "outer")},
@@ -106,7 +109,7 @@ _PROCEDURAL = {"count": ((int,), 4), "seed": ((int,), 0)}
 _SPLIT = {"characters": ((str, dict), "rest"), "motions": ((str, dict), "rest"), "max_sources": ((int,), -1)}
 _CHOICES = {("motions", "root_translation"): ("drop", "keep"), ("pairs", "skinning"): ("lbs", "dqs"),
             ("geometry", "point_dtype"): ("float32", "float16"), ("source_frames", "mode"): ("stride", "random"),
-            ("geometry", "target_surface"): ("outer", "all"), ("eval", "surface_mode"): ("outer", "all")}
+            ("geometry", "target_surface"): ("outer", "all"), ("geometry", "projection"): ("cylinder", "line"), ("eval", "surface_mode"): ("outer", "all")}
 
 
 def _check_table(where: str, table: dict, spec: dict) -> dict:

@@ -63,13 +63,14 @@ class PairParams:
     extent: float = constants.EXTENT
     skinning: str = "lbs"
     target_surface: str = "outer"
+    projection: str = "cylinder"  # "cylinder": onto the bone's cylinder; "line": onto its segment
     eval: truth.TruthParams | None = None  # ground truth (stage 11); None: none
 
     @classmethod
     def from_manifest(cls, geometry: dict, skinning: str, eval: dict | None = None) -> "PairParams":
         """``eval``: ``Manifest.eval_for(split)``."""
         keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "wrap_simplify_faces",
-                "radius_ratio", "extent", "target_surface")
+                "radius_ratio", "extent", "target_surface", "projection")
         return cls(**{k: geometry[k] for k in keys}, skinning=skinning, eval=truth.TruthParams.from_config(eval))
 
 
@@ -317,7 +318,10 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
         radius = cylinders.bone_radius(bones, params.radius_ratio)
         proj = cylinders.project_to_cylinders(pts, bones, radius, bone, g[:, :3, :3])
         frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names, *skinner.frame_joints())
+        # the cylinders bound the frame whatever is stored, so both projections give the same points
         box = normalize.frame_bounds(frame, [wv, verts, proj, bones.reshape(-1, 3)])
+        if params.projection == "line":  # on the segments, inside the bones' box
+            proj = cylinders.project_to_segments(pts, bones, bone)
     return Source(g, verts, wv, np.asarray(wf), secs, pts, nrm, face_idx, bary, bone, anchor_idx,
                   bones, radius, proj, frame, box)
 

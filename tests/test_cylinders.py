@@ -127,3 +127,25 @@ def test_on_axis_and_zero_length_bones():
     assert np.allclose(proj[4], [1.3, 1, 1])  # along the frame's Y axis: treated as on-axis
     with pytest.raises(ValueError, match="bone_idx"):
         project_to_cylinders(pts, b, rad, np.array([0, 0, 1, 1, 2]), frames)
+
+
+def test_segment_projection_is_the_closest_point_of_the_segment():
+    from datagen.geometry.cylinders import project_to_segments
+
+    rng = np.random.default_rng(4)
+    bones = rng.normal(size=(5, 6))
+    bones[4, 3:] = bones[4, :3]  # a zero-length bone: its head
+    idx = rng.integers(0, 5, 400)
+    pts = rng.normal(size=(400, 3)) * 2
+    proj = project_to_segments(pts, bones, idx)
+    s = np.linspace(0, 1, 20001)[:, None, None]  # the segments, densely
+    dense = bones[idx, :3] + s * (bones[idx, 3:] - bones[idx, :3])  # (m, n, 3)
+    best = dense[np.argmin(np.linalg.norm(dense - pts, axis=2), axis=0), np.arange(400)]
+    assert np.abs(proj - best).max() < 1e-3  # the dense grid's spacing
+    head, vec = bones[idx, :3], bones[idx, 3:] - bones[idx, :3]
+    t = np.einsum("ni,ni->n", proj - head, vec) / np.maximum(np.einsum("ni,ni->n", vec, vec), 1e-300)
+    off = np.linalg.norm(proj - head - t[:, None] * vec, axis=1)
+    assert off.max() <= 1e-12 and (t >= 0).all() and (t <= 1 + 1e-12).all()
+    assert np.allclose(proj[idx == 4], bones[4, :3])
+    with pytest.raises(ValueError, match="bone_idx must lie in"):
+        project_to_segments(pts, bones, idx + 5)

@@ -131,6 +131,23 @@ def test_projections_on_cylinders_and_rigid_transfer(pair):
     assert (np.diff(rec.completion_dist) <= 1e-7).all() and (rec.completion_dist >= 0).all()
 
 
+def test_line_projections_lie_on_their_segments(character):
+    """``projection = "line"``: every source projection on its bone's segment (<= 1e-5 in the
+    stored frame), carried to the target by the same bone rigid motions; the points, anchors and
+    targets are those of the cylinder build."""
+    _, _, cyl, _ = build(character, identity_pose(character.n_joints), raised_arms(character))
+    _, _, rec, _ = build(character, identity_pose(character.n_joints), raised_arms(character), projection="line")
+    b = rec.source_bones.astype(np.float64)
+    head, vec = b[rec.source_bone, :3], b[rec.source_bone, 3:] - b[rec.source_bone, :3]
+    p = rec.source_proj.astype(np.float64)
+    sq = np.einsum("ni,ni->n", vec, vec)
+    t = np.clip(np.einsum("ni,ni->n", p - head, vec) / np.where(sq > 0, sq, 1.0), 0, 1)
+    assert np.linalg.norm(p - head - t[:, None] * vec, axis=1).max() <= 1e-5
+    assert np.allclose(apply(rec.bone_rigid[rec.source_bone].astype(np.float64), p), rec.target_proj, atol=1e-5)
+    for name in ("source_points", "anchor_idx", "target_points", "target_anchors", "completion_anchors"):
+        np.testing.assert_array_equal(getattr(rec, name), getattr(cyl, name), err_msg=name)
+
+
 def test_same_pose_without_wrap_is_identity(character):
     pose = raised_arms(character)
     _, src, rec, _ = build(character, pose, pose, wrap=False)

@@ -101,6 +101,9 @@ def test_file_metadata(tmp_path):
     meta = schema_metadata(pq.read_schema(info.path))
     assert meta["schema_version"] == SCHEMA_VERSION
     assert meta["params_hash"] == "params-hash-123"
+    assert meta["projection"] == "cylinder"
+    line = SchemaMeta(N, A, C, projection="line")
+    assert SchemaMeta.from_schema(line.schema()) == line
     assert meta["datagen_version"] == datagen.__version__
     assert meta["cgal_version"] and isinstance(meta["cgal_version"], str)
     assert (meta["point_dtype"], meta["n_points"], meta["n_anchors"], meta["n_completion"]) == ("float32", N, A, C)

@@ -114,7 +114,8 @@ def build_shard(task, journal=None) -> dict:
                 fail(p, timer.current or "pair", e)
 
     meta = SchemaMeta(geo["n_points"], geo["n_anchors"], geo["n_completion"], geo["point_dtype"],
-                      task.params_hash, geo["target_surface"], task.task_hash, params.eval and params.eval.config())
+                      task.params_hash, geo["target_surface"], task.task_hash, params.eval and params.eval.config(),
+                      geo["projection"])
     journal.mark("write")
     with timer("write"):
         info = write_shard(records, task.path, meta)

@@ -235,6 +235,26 @@ def cylinder_axes(bone_array: np.ndarray, frames: np.ndarray | None) -> tuple[np
     return axis, perp / pn[:, None], zero
 
 
+def project_to_segments(points: np.ndarray, bone_array: np.ndarray, bone_idx: np.ndarray) -> np.ndarray:
+    """Project each point onto its bone's segment (the "line" skeleton of the paper's ablation).
+
+    points : (n, 3) float; bone_array : (k, 6) float, head xyz and tail xyz; bone_idx : (n,) int.
+    Returns (n, 3) float64: ``head + t * (tail - head)`` with ``t`` the point's parameter along
+    the segment clamped to [0, 1]: the segment's closest point (the head for a zero-length bone).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    b = np.asarray(bone_array, dtype=np.float64)
+    j = np.asarray(bone_idx, dtype=np.int64)
+    if p.ndim != 2 or p.shape[1] != 3 or j.shape != (len(p),) or b.ndim != 2 or b.shape[1] != 6:
+        raise ValueError(f"expected points (n, 3), bone_idx (n,) and bones (k, 6), got {p.shape}, {j.shape}, {b.shape}")
+    if len(j) and (j.min() < 0 or j.max() >= len(b)):
+        raise ValueError(f"bone_idx must lie in [0, {len(b)}), got [{j.min()}, {j.max()}]")
+    head, vec = b[j, :3], b[j, 3:] - b[j, :3]
+    sq = np.einsum("ni,ni->n", vec, vec)
+    t = np.clip(np.einsum("ni,ni->n", p - head, vec) / np.where(sq > 0, sq, 1.0), 0.0, 1.0) * (sq > 0)
+    return head + t[:, None] * vec
+
+
 def project_to_cylinders(
     points: np.ndarray,
     bone_array: np.ndarray,

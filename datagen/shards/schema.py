@@ -13,9 +13,11 @@ Column layout (one row per pair):
 With ``point_dtype="float16"`` the point-like float32 arrays (``FLOAT16_FIELDS``) are stored as
 float16 (0.5 mm quantization on a 1 m character); ``bone_rigid`` and ``to_asset`` keep their dtype.
 
-Schema-level metadata (key ``b"datagen"``, one JSON object) in every file: schema version,
-the build parameters' hash (``params_hash``), the shard's task hash, project version, CGAL version, point dtype, the n/a/c sizes
-and ``target_surface`` (the manifest's ``[geometry] target_surface``: "outer" or "all", where
+Schema-level metadata (key ``b"datagen"``, one JSON object) in every file: schema version, the
+build parameters' hash (``params_hash``), the shard's task hash, project version, CGAL version,
+point dtype, the n/a/c sizes, ``projection`` ("cylinder" or "line": where ``source_proj`` lies,
+``[geometry] projection``; "cylinder" for shards written before it was recorded) and
+``target_surface`` (the manifest's ``[geometry] target_surface``: "outer" or "all", where
 ``target_points`` were sampled; "all" for shards written before it was recorded). Shards with the
 evaluation ground truth add ``eval`` = ``{"surface": s, "volume": u, "near": m, "surface_mode":
 "outer" | "all"}`` and the ``optional`` columns whose size is not 0; without it (``eval`` absent)
@@ -48,6 +50,9 @@ FLOAT16_FIELDS = frozenset({
 
 POINT_DTYPES = ("float32", "float16")
 
+#: where ``source_proj`` lies (manifest ``[geometry] projection``): cylinder surface or bone segment
+PROJECTIONS = ("cylinder", "line")
+
 #: where ``target_points`` are sampled (manifest ``[geometry] target_surface``)
 TARGET_SURFACES = ("outer", "all")
 
@@ -78,11 +83,12 @@ class SchemaMeta:
     target_surface: str = "outer"
     task_hash: str = ""   # what exactly the shard was built from (see executors.base.task_hash)
     eval: dict | None = None  # the ground truth's sizes and surface mode; None: no ground truth
+    projection: str = "cylinder"  # where source_proj lies (manifest [geometry] projection)
 
     def schema(self) -> pa.Schema:
         return arrow_schema(self.n_points, self.n_anchors, self.n_completion, self.point_dtype,
                             params_hash=self.params_hash, target_surface=self.target_surface,
-                            task_hash=self.task_hash, eval=self.eval)
+                            task_hash=self.task_hash, eval=self.eval, projection=self.projection)
 
     @classmethod
     def from_schema(cls, schema: pa.Schema) -> "SchemaMeta":
@@ -90,7 +96,8 @@ class SchemaMeta:
         meta = schema_metadata(schema)
         return cls(int(meta["n_points"]), int(meta["n_anchors"]), int(meta["n_completion"]),
                    str(meta["point_dtype"]), str(meta.get("params_hash", "")),
-                   str(meta.get("target_surface", "all")), str(meta.get("task_hash", "")), meta.get("eval"))
+                   str(meta.get("target_surface", "all")), str(meta.get("task_hash", "")), meta.get("eval"),
+                   str(meta.get("projection", "cylinder")))
 
 
 #: the ground truth's sizes: size symbol -> key of the ``eval`` metadata
@@ -132,14 +139,17 @@ def stored_dtype(name: str, point_dtype: str) -> str:
 def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.N_ANCHORS,
                  n_completion: int = constants.N_COMPLETION, point_dtype: str = "float32",
                  params_hash: str = "", target_surface: str = "outer", task_hash: str = "",
-                 eval: dict | None = None) -> pa.Schema:
+                 eval: dict | None = None, projection: str = "cylinder") -> pa.Schema:
     """The Arrow schema of a shard for pairs of ``n_points`` points, ``n_anchors`` anchors and
     ``n_completion`` completion anchors, with the ground truth ``eval`` describes (see the module
     docstring; None: none); one field per ``FIELDS`` entry present, in declaration order.
-    ``target_surface`` ("outer" / "all") is recorded in the metadata."""
+    ``target_surface`` ("outer" / "all") and ``projection`` ("cylinder" / "line") are recorded in
+    the metadata."""
     sizes = _sizes(n_points, n_anchors, n_completion, eval)
     if target_surface not in TARGET_SURFACES:
         raise ValueError(f"target_surface={target_surface!r}: expected one of {TARGET_SURFACES}")
+    if projection not in PROJECTIONS:
+        raise ValueError(f"projection={projection!r}: expected one of {PROJECTIONS}")
     out = []
     for name, spec in FIELDS.items():
         if spec.optional and sizes[spec.shape[0]] == 0:
@@ -162,7 +172,7 @@ def arrow_schema(n_points: int = constants.N_POINTS, n_anchors: int = constants.
         "schema_version": SCHEMA_VERSION, "params_hash": str(params_hash), "task_hash": str(task_hash),
         "datagen_version": __version__, "cgal_version": cgal_version(), "point_dtype": point_dtype,
         "n_points": sizes["n"], "n_anchors": sizes["a"], "n_completion": sizes["c"],
-        "target_surface": target_surface,
+        "target_surface": target_surface, "projection": projection,
     }
     if eval:
         meta["eval"] = {**{key: sizes[sym] for sym, key in EVAL_SIZES.items()}, "surface_mode": eval["surface_mode"]}
