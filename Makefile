@@ -5,7 +5,7 @@ MANIFEST ?= manifests/train.toml
 OUT ?= out/shards
 JOBS ?= 2
 
-.PHONY: setup demo test test-latest lock bench shards dqs audit clean
+.PHONY: setup demo test test-latest lock bench shards dqs audit ablations clean
 
 setup: $(STAMP)
 
@@ -43,6 +43,13 @@ shards: setup
 
 dqs: setup
 	$(PY) -m datagen.cli build manifests/dqs_finetune.toml --out $(or $(DQS_OUT),out/dqs_finetune) --jobs $(JOBS)
+
+# the paper's ablation table, one build per manifests/ablations/*.toml (embedded default)
+ablations: setup
+	for m in manifests/ablations/*.toml; do \
+	  $(PY) -m datagen.cli plan $$m && \
+	  $(PY) -m datagen.cli build $$m --out out/ablations/$$(basename $$m .toml) --jobs $(JOBS) || exit 1; \
+	done
 
 audit: setup
 	$(PY) -m datagen.cli audit $(or $(SHARDS),out/demo/shards) --out $(or $(AUDIT_OUT),out/demo/audit)

@@ -17,6 +17,9 @@ N_POINTS = 32768          # surface samples per mesh
 N_ANCHORS = 4096          # FPS anchors on the source
 N_COMPLETION = 512        # far anchors on the clean target
 CYLINDER_RADIUS_RATIO = 0.25   # bone cylinder radius / bone length
+# [pairs] bone_assign = "smoothed": the skin weights averaged over mesh neighbours this many times
+# before a point's bone is chosen, as coarse as a skeleton extractor's weights (the paper's MIA)
+COARSE_WEIGHT_ITERATIONS = 10
 EXTENT = 0.95             # source and target fit in [-EXTENT, EXTENT]^3 after normalization
 
 # --- cost model of `datagen plan` (per-stage CPU seconds of bench/pair.py: Xbot, 49k faces, one

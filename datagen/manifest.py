@@ -34,6 +34,11 @@ Schema (every key optional unless marked; unknown keys are errors)::
                       pool, the test protocol; N: each character draws N clips by rendezvous,
                       plan/sources.py, and its sources' targets come from those clips, or from
                       ``target_clips`` more drawn per pool; a grown collection keeps most pairs)
+                 bone_noise = 0.0   bone_assign = "weights" | "smoothed"
+                     (the source skeleton the projections, radii and bone motions use, as a
+                      skeleton extractor would give it: joints off by N(0, (bone_noise x bone
+                      length)^2) per axis, bones connected; points' bones from the skin weights
+                      or from weights smoothed over the mesh; points and targets unchanged)
                  source_frames = { mode = "stride" | "random", count = 4, stride = 30, start = 0 }
                  rest_source_prob = 0.1   rest_target_prob = 0.1   finger_prob = 0.5   twist_deg = 0
                  explicit = [{ pair_id, split, character, source = { motion, frame },
@@ -92,7 +97,8 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
     "pairs": {"targets_per_source": ((int,), 4), "skinning": ((str,), "lbs"), "source_frames": ((dict,), {}),
               "rest_source_prob": ((float, int), 0.1), "rest_target_prob": ((float, int), 0.1),
               "finger_prob": ((float, int), 0.5), "twist_deg": ((float, int), 0.0),
-              "explicit": ((list,), None), "sources_per_character": ((int,), 0), "target_clips": ((int,), 0)},
+              "explicit": ((list,), None), "sources_per_character": ((int,), 0), "target_clips": ((int,), 0),
+              "bone_noise": ((float, int), 0.0), "bone_assign": ((str,), "weights")},
     "geometry": {"n_points": ((int,), constants.N_POINTS), "n_anchors": ((int,), constants.N_ANCHORS),
                  "n_completion": ((int,), constants.N_COMPLETION), "alpha": ((float,), constants.WRAP_ALPHA),
                  "offset": ((float,), constants.WRAP_OFFSET), "wrap": ((bool,), True),
@@ -107,7 +113,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
 _FRAMES = {"mode": ((str,), "stride"), "count": ((int,), 4), "stride": ((int,), 30), "start": ((int,), 0)}
 _PROCEDURAL = {"count": ((int,), 4), "seed": ((int,), 0)}
 _SPLIT = {"characters": ((str, dict), "rest"), "motions": ((str, dict), "rest"), "max_sources": ((int,), -1)}
-_CHOICES = {("motions", "root_translation"): ("drop", "keep"), ("pairs", "skinning"): ("lbs", "dqs"),
+_CHOICES = {("motions", "root_translation"): ("drop", "keep"), ("pairs", "skinning"): ("lbs", "dqs"), ("pairs", "bone_assign"): ("weights", "smoothed"),
             ("geometry", "point_dtype"): ("float32", "float16"), ("source_frames", "mode"): ("stride", "random"),
             ("geometry", "target_surface"): ("outer", "all"), ("geometry", "projection"): ("cylinder", "line"), ("eval", "surface_mode"): ("outer", "all")}
 
@@ -207,6 +213,8 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
                           f"must not exceed n_points ({g['n_points']})")
     if g["alpha"] <= 0 or g["offset"] <= 0 or not 0 < g["extent"] <= 1 or g["radius_ratio"] <= 0:
         raise ConfigError("geometry.alpha, offset, radius_ratio must be > 0 and extent in (0, 1]")
+    if not 0 <= sec["pairs"]["bone_noise"] < float("inf"):
+        raise ConfigError(f"pairs.bone_noise must be >= 0 (a fraction of each bone's length), got {sec['pairs']['bone_noise']}")
     for key in ("sources_per_character", "target_clips"):
         if sec["pairs"][key] < 0:
             raise ConfigError(f"pairs.{key} must be >= 0, got {sec['pairs'][key]}")

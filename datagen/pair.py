@@ -64,14 +64,19 @@ class PairParams:
     skinning: str = "lbs"
     target_surface: str = "outer"
     projection: str = "cylinder"  # "cylinder": onto the bone's cylinder; "line": onto its segment
+    bone_noise: float = 0.0  # source joints off by N(0, (bone_noise * bone length)^2) per axis
+    bone_assign: str = "weights"  # a point's bone: "weights" (the skin's) or "smoothed" (coarse ones)
     eval: truth.TruthParams | None = None  # ground truth (stage 11); None: none
 
     @classmethod
-    def from_manifest(cls, geometry: dict, skinning: str, eval: dict | None = None) -> "PairParams":
-        """``eval``: ``Manifest.eval_for(split)``."""
+    def from_manifest(cls, geometry: dict, skinning: str, eval: dict | None = None,
+                      pairs: dict | None = None) -> "PairParams":
+        """``eval``: ``Manifest.eval_for(split)``; ``pairs``: the manifest's [pairs] (skeleton noise)."""
         keys = ("n_points", "n_anchors", "n_completion", "alpha", "offset", "wrap", "wrap_simplify_faces",
                 "radius_ratio", "extent", "target_surface", "projection")
-        return cls(**{k: geometry[k] for k in keys}, skinning=skinning, eval=truth.TruthParams.from_config(eval))
+        noise = {k: pairs[k] for k in ("bone_noise", "bone_assign")} if pairs else {}
+        return cls(**{k: geometry[k] for k in keys}, skinning=skinning, eval=truth.TruthParams.from_config(eval),
+                   **noise)
 
 
 @dataclass(slots=True)
@@ -123,6 +128,7 @@ class Skinner:
         self._hidden: np.ndarray | None = None
         self._parts: outer.ClosedParts | None = None
         self._query: correspond.MeshQuery | None = None
+        self._coarse: tuple[np.ndarray, np.ndarray] | None = None
         self._grid = None
         self._wrap_input: tuple | None = None
         self._sample_faces: np.ndarray | None = None
@@ -222,6 +228,17 @@ class Skinner:
                                        for x in ("hips", "l_thigh", "r_thigh"))
         return self._frame_joints
 
+    def coarse_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """Skin weights as a skeleton extractor's coarse ones: the character's weights averaged
+        over mesh neighbours ``constants.COARSE_WEIGHT_ITERATIONS`` times, top
+        ``constants.MAX_INFLUENCES`` per vertex renormalized. Returns (joints (v, m) int, weights
+        (v, m) float32) as ``Character.skin_joints`` / ``skin_weights``; computed once."""
+        if self._coarse is None:
+            c = self.character
+            self._coarse = skinning.smoothed_weights(c.skin_joints, c.skin_weights, c.faces, c.n_joints,
+                                                     constants.COARSE_WEIGHT_ITERATIONS)
+        return self._coarse
+
     def mesh_query(self, vertices: np.ndarray) -> correspond.MeshQuery:
         """Closest points on the mesh posed as ``vertices`` (v, 3): the hierarchy built at the bind
         pose (its structure, ``MeshQuery.structure``, is a cache entry) on first use, refitted to
@@ -256,7 +273,9 @@ class Source:
     face_idx (n,), bary (n, 3) their closest points on the clean source; bone (n,) int32;
     anchor_idx (a,) int32; bones (k, 6); radius (k,); proj (n, 3); frame (4, 4) the canonical
     frame of the source pose and frame_box (2, 3) the bounds in it of the source's own point
-    sets (what every pair's normalization shares).
+    sets (what every pair's normalization shares); exact: None, or when the stored skeleton is
+    not the paper's (lines, noise, coarse bones) its (proj (n, 3), bone (n,), bones (k, 6)),
+    which bound every pair's frame instead, so the points do not depend on the variant.
     """
 
     globals: np.ndarray
@@ -275,6 +294,7 @@ class Source:
     proj: np.ndarray
     frame: np.ndarray
     frame_box: np.ndarray
+    exact: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 def source_mesh(skinner: Skinner, pose: Pose, params: PairParams, timer: StageTimer | None = None):
@@ -318,12 +338,23 @@ def make_source(skinner: Skinner, pose: Pose, params: PairParams, rng: np.random
         radius = cylinders.bone_radius(bones, params.radius_ratio)
         proj = cylinders.project_to_cylinders(pts, bones, radius, bone, g[:, :3, :3])
         frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names, *skinner.frame_joints())
-        # the cylinders bound the frame whatever is stored, so both projections give the same points
+        # the exact cylinders bound the frame whatever is stored, so the points are those of the
+        # paper's build under every projection, skeleton noise and bone assignment
         box = normalize.frame_bounds(frame, [wv, verts, proj, bones.reshape(-1, 3)])
-        if params.projection == "line":  # on the segments, inside the bones' box
+        exact = None if params.projection == "cylinder" and not params.bone_noise and params.bone_assign == "weights" \
+            else (proj, bone, bones)
+        if params.bone_assign == "smoothed":
+            bone = correspond.dominant_joint(*skinner.coarse_weights(), c.faces, face_idx, bary, c.n_joints)
+        if params.bone_noise > 0:  # its own stream, spawned: the source's draws stay as they are
+            noise = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+            bones = cylinders.jitter_bones(bones, c.parents, params.bone_noise, noise, c.bind_global[:, :3, 3])
+            radius = cylinders.bone_radius(bones, params.radius_ratio)
+        if params.projection == "line":  # on the segments
             proj = cylinders.project_to_segments(pts, bones, bone)
+        elif params.bone_noise > 0 or params.bone_assign == "smoothed":
+            proj = cylinders.project_to_cylinders(pts, bones, radius, bone, g[:, :3, :3])
     return Source(g, verts, wv, np.asarray(wf), secs, pts, nrm, face_idx, bary, bone, anchor_idx,
-                  bones, radius, proj, frame, box)
+                  bones, radius, proj, frame, box, exact)
 
 
 def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
@@ -401,8 +432,13 @@ def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairR
 
     # stage 2: one similarity for the pair; everything stored is in its frame (the source's own
     # point sets were bounded once, in make_source)
-    n_mat = normalize.normalization(src.frame, [verts_t, proj_t, anchors_t, bones_t.reshape(-1, 3)], params.extent,
-                                    bounds=src.frame_box)
+    bound_proj_t, bound_bones_t = proj_t, bones_t
+    if src.exact is not None:  # the paper's skeleton bounds the frame (see Source)
+        e_proj, e_bone, e_bones = src.exact
+        bound_proj_t = _pair_kernels.transform(rigid, e_proj, e_bone.astype(np.int64))
+        bound_bones_t = cylinders.transform_bones(rigid, e_bones)
+    n_mat = normalize.normalization(src.frame, [verts_t, bound_proj_t, anchors_t, bound_bones_t.reshape(-1, 3)],
+                                    params.extent, bounds=src.frame_box)
     scale = float(np.cbrt(np.linalg.det(n_mat[:3, :3])))
     rot_n = np.eye(4)
     rot_n[:3, :3] = n_mat[:3, :3] / scale

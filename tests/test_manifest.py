@@ -33,6 +33,8 @@ def write(tmp_path, text, name="m.toml"):
     ("[geometry]\nn_anchors = 100000\n", r"geometry.n_anchors \(100000\) and n_completion .* must not exceed n_points"),
     ("[geometry]\npoint_dtype = \"float64\"\n", r"geometry.point_dtype must be one of"),
     ("[geometry]\nprojection = \"plane\"\n", r"geometry.projection must be one of \('cylinder', 'line'\)"),
+    ("[pairs]\nbone_noise = -0.1\n", r"pairs.bone_noise must be >= 0"),
+    ("[pairs]\nbone_assign = \"mean\"\n", r"pairs.bone_assign must be one of \('weights', 'smoothed'\)"),
     ("[geometry]\nwrap = 1\n", r"geometry.wrap must be bool, got 1"),
     ("[geometry]\nwrap_simplify_faces = -1\n", r"geometry.wrap_simplify_faces must be >= 0, got -1"),
     ("[splits.test]\ncharacters = { middle = 2 }\n", r"splits.test.characters must be \"rest\""),

@@ -230,3 +230,29 @@ def test_hips_frame_from_humanoid_labels_when_names_say_nothing(name):
     up["XYZ".index(c.up_axis.lstrip("+-").upper())] = -1.0 if c.up_axis.startswith("-") else 1.0
     assert frame[1, :3] @ up > np.cos(np.radians(30))  # +Y of the frame is the character's up
     assert frame[0, :3] @ (g[left, :3, 3] - g[right, :3, 3]) > 0  # +X from right to left
+
+
+@pytest.mark.parametrize("assign", ["weights", "smoothed"])
+def test_skeleton_noise_moves_the_bones_not_the_points(character, assign):
+    """``bone_noise = s``: the stored source joints move by ~s x bone length per axis (mean
+    |offset| = s L sqrt(2 / pi)), the target bones are them moved by the exact bone motions, and
+    the points, anchors, clean targets and completion anchors are those of the noise-free build."""
+    pose_s, pose_t = identity_pose(character.n_joints), raised_arms(character)
+    _, _, ref, _ = build(character, pose_s, pose_t)
+    _, _, rec, _ = build(character, pose_s, pose_t, bone_noise=0.05, bone_assign=assign)
+    for name in ("source_points", "anchor_idx", "target_points", "target_anchors", "completion_anchors",
+                 "completion_dist", "bone_rigid", "to_asset"):
+        np.testing.assert_array_equal(getattr(rec, name), getattr(ref, name), err_msg=name)
+    b0, b1 = ref.source_bones.astype(np.float64), rec.source_bones.astype(np.float64)
+    length = np.linalg.norm(b0[:, 3:] - b0[:, :3], axis=1)
+    ok = length > 1e-6
+    ratio = np.abs(b1[ok, :3] - b0[ok, :3]) / (0.05 * length[ok, None])
+    assert 0.6 < ratio.mean() < 1.0, ratio.mean()  # sqrt(2 / pi) = 0.80
+    r = rec.bone_rigid.astype(np.float64)
+    moved = np.concatenate([apply(r, b1[:, :3]), apply(r, b1[:, 3:])], axis=1)
+    assert np.allclose(moved, rec.target_bones, atol=1e-5)
+    assert np.allclose(apply(r[rec.source_bone], rec.source_proj.astype(np.float64)), rec.target_proj, atol=1e-5)
+    if assign == "smoothed":
+        assert (rec.source_bone != ref.source_bone).any()
+    else:
+        np.testing.assert_array_equal(rec.source_bone, ref.source_bone)

@@ -256,3 +256,28 @@ def test_the_shipped_dqs_subset_spreads_over_every_character(tmp_path, clip_file
     train = [s for sh in plan.shards if sh.split == "dqs_train" for s in sh.sources]
     assert len(train) == 20000
     assert len({s.character for s in train}) == 990  # every character but the 10 held out for test
+
+
+def test_the_ablation_manifests_draw_the_same_pairs(tmp_path):
+    """manifests/ablations/: one manifest per row of the paper's table, the same pair ids; a tiny
+    build of the noisy-skeleton row validates and its card names the variant."""
+    from pathlib import Path
+
+    from datagen.cli import main
+    from datagen.shards.card import variant
+
+    folder = Path(__file__).resolve().parents[1] / "manifests" / "ablations"
+    manifests = {p.stem: load_manifest(p) for p in sorted(folder.glob("*.toml"))}
+    assert set(manifests) == {"full", "lines", "no_wrap", "sdf", "noisy_skeleton"}
+    ids = {name: [p.pair_id for p in make_plan(m).pairs()] for name, m in manifests.items()}
+    assert all(v == ids["full"] for v in ids.values()) and ids["full"]
+    names = {name: variant(m) for name, m in manifests.items()}
+    assert "skeleton as lines" in names["lines"] and "no alpha-wrap" in names["no_wrap"]
+    assert "ground truth" in names["sdf"] and "train" in names["sdf"] and "noisy skeleton" in names["noisy_skeleton"]
+    text = (folder / "noisy_skeleton.toml").read_text().replace("count = 4", "count = 1")
+    text = text.replace("wrap = true", "wrap = false\nn_points = 512\nn_anchors = 64\nn_completion = 16")
+    (tmp_path / "m.toml").write_text(text)
+    assert main(["build", str(tmp_path / "m.toml"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    assert main(["validate", str(tmp_path / "out")]) == 0
+    assert "- variant: skeleton as cylinders; no alpha-wrap; LBS skinning; noisy skeleton" in \
+        (tmp_path / "out" / "README.md").read_text()

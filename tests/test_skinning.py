@@ -477,3 +477,19 @@ def test_torch_cuda_matches_numpy(method):
     assert got.device.type == "cuda"
     np.testing.assert_allclose(got.cpu().numpy(), want, atol=1e-10 * np.abs(want).max())
     np.testing.assert_allclose(got_n.cpu().numpy(), want_n, atol=1e-9)
+
+
+def test_smoothed_weights_are_normalized_and_coarser():
+    from datagen.assets.procedural import generate_character
+    from datagen.geometry.skinning import smoothed_weights
+
+    c = generate_character(2)
+    j0, w0 = smoothed_weights(c.skin_joints, c.skin_weights, c.faces, c.n_joints, 0)
+    dense = lambda j, w: np.stack([np.bincount(np.repeat(np.arange(len(j)), j.shape[1]) * c.n_joints  # noqa: E731
+                                               + j.ravel(), w.ravel(), len(j) * c.n_joints)]).reshape(len(j), -1)
+    ref = dense(c.skin_joints, c.skin_weights.astype(np.float64))
+    ref /= ref.sum(1, keepdims=True)
+    np.testing.assert_allclose(dense(j0, w0.astype(np.float64)), ref, atol=1e-6)  # 0 iterations: the weights
+    j, w = smoothed_weights(c.skin_joints, c.skin_weights, c.faces, c.n_joints, 10)
+    assert j.shape == c.skin_joints.shape and np.allclose(w.sum(1), 1, atol=1e-5) and (w >= 0).all()
+    assert (dense(j, w.astype(np.float64)).max(1) < ref.max(1) - 1e-6).mean() > 0.05  # blurred somewhere

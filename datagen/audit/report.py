@@ -120,7 +120,7 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
     from ..pair import PairParams, make_pair, make_source, source_mesh
 
     m = plan.manifest
-    params = PairParams.from_manifest(m.geometry, m.pairs["skinning"])
+    params = PairParams.from_manifest(m.geometry, m.pairs["skinning"], pairs=m.pairs)
     characters: dict = {}
     motions: dict = {}
     skinners: dict = {}

@@ -170,6 +170,29 @@ def bones(globals_: np.ndarray, parents: np.ndarray, rest_globals: np.ndarray | 
     return np.concatenate([heads, tails], axis=1)
 
 
+def jitter_bones(bone_array: np.ndarray, parents: np.ndarray, sigma: float, rng: np.random.Generator,
+                 ref_heads: np.ndarray | None = None) -> np.ndarray:
+    """A skeleton as a skeleton extractor would give it: each joint off by N(0, (sigma L)^2) per
+    axis, ``L`` the length of the joint's bone, the bones still connected.
+
+    bone_array : (k, 6) float (head, tail), as :func:`bones` makes them with ``ref_heads`` (k, 3)
+    breaking the main-child ties; parents : (k,) int; rng : one (k, 3) normal draw.
+    Returns (k, 6) float64: heads moved; an inner bone's tail is its main child's moved head, a
+    leaf's tail moves with its head.
+    """
+    b = np.asarray(bone_array, dtype=np.float64)
+    if b.ndim != 2 or b.shape[1] != 6 or not sigma >= 0:
+        raise ValueError(f"expected bones (k, 6) and sigma >= 0, got {b.shape} and {sigma!r}")
+    par = _check_parents(parents, len(b))
+    length = np.linalg.norm(b[:, 3:] - b[:, :3], axis=1)
+    eps = rng.standard_normal((len(b), 3)) * (sigma * length)[:, None]
+    heads, tails = b[:, :3] + eps, b[:, 3:] + eps
+    child = _main_child(par, b[:, :3] if ref_heads is None else np.asarray(ref_heads, dtype=np.float64))
+    inner = child >= 0
+    tails[inner] = heads[child[inner]]
+    return np.concatenate([heads, tails], axis=1)
+
+
 def bone_radius(bone_array: np.ndarray, ratio: float = CYLINDER_RADIUS_RATIO) -> np.ndarray:
     """Cylinder radius of each bone: ``ratio`` times its length.
 

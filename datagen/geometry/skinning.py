@@ -766,3 +766,32 @@ def dqs(vertices, joint_idx, weights, skin_mats, normals=None):
     """
     k = int(skin_mats.shape[-3])
     return DualQuaternionSkinner(vertices, joint_idx, weights, k, normals=normals)(skin_mats)
+
+
+def smoothed_weights(joint_idx: np.ndarray, weights: np.ndarray, faces: np.ndarray, n_joints: int,
+                     iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Skin weights averaged over mesh neighbours, as coarse as a skeleton extractor's.
+
+    joint_idx, weights : (v, m) int / float (a character's top-m influences); faces : (f, 3) int;
+    ``iterations`` times each vertex's weights become the mean of its own and its edge
+    neighbours'. Returns (joint_idx (v, m) of joint_idx's dtype, weights (v, m) float32): the top
+    m smoothed influences (ties: the lower joint), rows renormalized to 1.
+    """
+    j = np.asarray(joint_idx)
+    v, m = j.shape
+    rows = np.repeat(np.arange(v), m)
+    dense = sp.csr_matrix((np.asarray(weights, np.float64).ravel(), (rows, j.ravel().astype(np.int64))),
+                          shape=(v, n_joints)).toarray()
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    a, b = np.concatenate([f[:, 0], f[:, 1], f[:, 2]]), np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    adj = sp.csr_matrix((np.ones(2 * len(a)), (np.concatenate([a, b]), np.concatenate([b, a]))), shape=(v, v))
+    adj.data[:] = 1.0  # duplicate edges count once
+    adj = adj + sp.identity(v, format="csr")
+    adj = sp.diags(1.0 / np.asarray(adj.sum(axis=1)).ravel()) @ adj
+    for _ in range(iterations):
+        dense = adj @ dense
+    top = np.argsort(-dense, axis=1, kind="stable")[:, :m]
+    w = np.take_along_axis(dense, top, axis=1)
+    w /= np.maximum(w.sum(axis=1, keepdims=True), EPS_WEIGHT)
+    return top.astype(j.dtype), w.astype(np.float32)
+

@@ -86,6 +86,20 @@ def _fields_section(schema: pa.Schema | None) -> list[str]:
     return lines
 
 
+def variant(m) -> str:
+    """The data variant a manifest builds, in the words of the paper's ablation table."""
+    g, p = m.geometry, m.pairs
+    parts = [f"skeleton as {'cylinders' if g['projection'] == 'cylinder' else 'lines'}",
+             "alpha-wrapped sources" if g["wrap"] else "no alpha-wrap", f"{p['skinning'].upper()} skinning"]
+    if p["bone_noise"] or p["bone_assign"] != "weights":
+        parts.append(f"noisy skeleton (joints off by {p['bone_noise']:g} x bone length, "
+                     f"bones from {'smoothed' if p['bone_assign'] == 'smoothed' else 'skin'} weights)")
+    truth = [s for s in m.splits if m.eval_for(s)]
+    if truth:
+        parts.append(f"ground truth (surface, volume and near-surface SDF samples) on {', '.join(truth)}")
+    return "; ".join(parts)
+
+
 def dataset_card(plan, index: dict, schema: pa.Schema | None, n_failures: int,
                  procedural_root: Path | None = None) -> str:
     """The card's text.
@@ -121,6 +135,7 @@ def dataset_card(plan, index: dict, schema: pa.Schema | None, n_failures: int,
         f"- build hash (manifest and resolved inputs): `{plan.manifest_hash}`",
         f"- parameters hash (what each pair depends on besides its inputs): `{plan.params_hash}`",
         f"- seed: {m.seed}",
+        f"- variant: {variant(m)}",
         f"- failed pairs: {n_failures}, listed in `{index['failures']}` (pair id, stage, exception, message)",
         "- `index.json`: every shard with its split, rows, bytes and sha256 (written last)", "",
         "## Reading", "", "```python",
