@@ -96,7 +96,9 @@ def variant(m) -> str:
                      f"bones from {'smoothed' if p['bone_assign'] == 'smoothed' else 'skin'} weights)")
     truth = [s for s in m.splits if m.eval_for(s)]
     if truth:
-        parts.append(f"ground truth (surface, volume and near-surface SDF samples) on {', '.join(truth)}")
+        sets = [what for key, what in (("surface", "surface"), ("volume", "volume SDF"), ("near", "near-surface SDF"))
+                if m.eval[key]]
+        parts.append(f"ground truth ({', '.join(sets)} samples) on {', '.join(truth)}")
     return "; ".join(parts)
 
 
