@@ -84,7 +84,7 @@ from datagen.geometry.fps import farthest_point_sampling  # noqa: E402
 from datagen.geometry.sampling import face_areas_normals, sample_surface  # noqa: E402
 from datagen.geometry.transforms import axis_angle_to_quat, quat_mul  # noqa: E402
 from datagen.geometry.transforms import apply  # noqa: E402
-from datagen.pair import PairParams, Skinner, StageTimer, make_pair, make_source  # noqa: E402
+from datagen.pair import PairParams, Skinner, StageTimer, make_pair, make_pairs, make_source, make_target  # noqa: E402
 from datagen.poses import identity_pose  # noqa: E402
 from datagen.shards.schema import SchemaMeta  # noqa: E402
 from datagen.shards.writer import write_shard  # noqa: E402
@@ -186,11 +186,12 @@ def run_source(skinner: Skinner, poses: Pose, params: PairParams, out_dir: Path)
     t_src, t_tgt = StageTimer(clock=time.process_time), StageTimer(clock=time.process_time)
     t0 = time.process_time()
     src = make_source(skinner, one_pose(poses, 0), params, rng, t_src)
-    records = []
+    targets = []
     for i in range(1, len(poses.rotations)):
         ids = {"pair_id": f"bench-{i}", "split": "train", "character": skinner.character.name,
                "source_motion": "bench", "source_frame": 0, "target_motion": "bench", "target_frame": i}
-        records.append(make_pair(skinner, src, one_pose(poses, i), params, rng, ids, t_tgt))
+        targets.append(make_target(skinner, src, one_pose(poses, i), params, rng, ids, t_tgt))
+    records = make_pairs(skinner, src, targets, params, t_tgt)
     t1 = time.process_time()
     meta = SchemaMeta(params.n_points, params.n_anchors, params.n_completion, "float32", "bench")
     info = write_shard(records, out_dir / "shard-00000.parquet", meta)

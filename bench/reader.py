@@ -42,7 +42,7 @@ def build(root: Path, rows: int, point_dtype: str, row_group_rows: int) -> int:
         m = min(ROWS_PER_SHARD, rows - done)
         recs = [synthetic_record(f"c{done + i}|a:0|b:1|lbs", rng, constants.N_POINTS, constants.N_ANCHORS,
                                  constants.N_COMPLETION, JOINTS) for i in range(m)]
-        infos.append(write_shard(recs, root / "train" / shard_name(len(infos)), meta, row_group_rows=row_group_rows))
+        infos.append(write_shard(recs, root / "train" / shard_name(len(infos)), meta, pairs_per_group=row_group_rows))
         done += m
     write_index(root, {"train": infos})
     return sum(i.bytes for i in infos)

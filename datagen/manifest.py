@@ -11,6 +11,10 @@ Schema (every key optional unless marked; unknown keys are errors)::
     [characters] globs = ["data/**/*.glb"]            # paths relative to the manifest file
                  procedural = { count = 4, seed = 0 }  # or/and the embedded generator
                  strict_weights = false
+                     (false: skin weights are repaired and the repairs counted, assets/weights.py:
+                      NaN / inf / negative weights dropped, their rows renormalized, rows left
+                      empty filled from the nearest weighted vertex; true: a character whose skin
+                      needs any fix fails to load, the error naming the file and the count)
     [motions]    globs = [...]   procedural = true   root_translation = "drop" | "keep"
                  joint_map = { "CharacterJoint" = "ClipJoint" }
                  own_clips = false   fps = 0.0

@@ -3,8 +3,9 @@
 Stages (paper sections 3.2, 3.4, 3.5; supplement A.2, B.1), each a pure function elsewhere:
 
 1. skin source and target poses (``geometry/skinning.py``, LBS or DQS); the target stays clean;
-2. one similarity ``N`` per pair (``geometry/normalize.py``): hips frame of the source pose,
-   then centre and scale so source and target fit in ``[-extent, extent]^3``;
+2. one similarity ``N`` per source (``geometry/normalize.py``): hips frame of the source pose,
+   then centre and scale so the source and all its targets fit in ``[-extent, extent]^3``
+   (so a source's arrays are the same in each of its pairs, and shards store them once);
 3. alpha-wrap the posed source (``wrap.py``), unless ``wrap = false`` (the clean ablation); a
    dense mesh (``wrap_simplify_faces``) is wrapped as its bind-pose simplification posed
    (:meth:`Skinner.wrap_input`), within a quarter offset of the posed mesh;
@@ -24,9 +25,10 @@ Stages (paper sections 3.2, 3.4, 3.5; supplement A.2, B.1), each a pure function
 11. evaluation ground truth on the clean target, when the pair's split asks for it
     (``eval/truth.py``).
 
-Everything up to stage 9 runs in the asset's world coordinates; the per-pair ``N`` is applied at
-the end (``to_asset = inv(N)``). The source work (stages 3-7) is done once per source and reused
-for all its targets.
+Everything up to stage 9 runs in the asset's world coordinates (``make_source``, then
+``make_target`` per target); ``make_pairs`` applies the source's ``N`` at the end
+(``to_asset = inv(N)``). The source work (stages 3-7) is done once per source and reused for all
+its targets.
 """
 
 from __future__ import annotations
@@ -366,25 +368,131 @@ def _triangle_rotations(src_tri: np.ndarray, tgt_tri: np.ndarray) -> np.ndarray:
                                                       np.ascontiguousarray(tgt_tri, dtype=np.float64)))
 
 
-def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng: np.random.Generator,
-              ids: dict, timer: StageTimer | None = None) -> PairRecord:
-    """Stages 1 (target side), 2, 4 (target), 8-11 for one target ``pose`` of ``src``.
+@dataclass(slots=True, eq=False)
+class Target:
+    """Stages 1 (target side), 4, 8 and 9 of one target pose of a source, in asset coordinates.
+
+    ids : the record's identity fields; rng : the pair's generator (stage 11 draws from it after
+    stage 4); globals (k, 4, 4); vertices (v, 3) the posed clean target; points, normals (n, 3)
+    its samples; rigid (k, 4, 4) bone motion source -> target; bones (k, 6); anchors (a, 3) the
+    carried anchors; box (2, 3) the bounds of its point sets in the source's canonical frame.
+    """
+
+    ids: dict
+    rng: np.random.Generator
+    globals: np.ndarray
+    vertices: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    rigid: np.ndarray
+    bones: np.ndarray
+    anchors: np.ndarray
+    box: np.ndarray
+
+
+def make_target(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng: np.random.Generator,
+                ids: dict, timer: StageTimer | None = None) -> Target:
+    """Stages 1 (target side), 4, 8 and 9 for one target ``pose`` (one pose) of ``src``.
 
     ids : the record's identity fields (pair_id, split, character, source_motion, source_frame,
     target_motion, target_frame).
     """
     timer = timer or StageTimer()
+    c = skinner.character
     with timer("skin"):
         g_t = skinner.globals(pose)[0]
         verts_t = skinner.vertices(g_t[None])[0]
     with timer("sample"):
         tpts, tnrm = sample_target(skinner, verts_t, params, rng)
     with timer("target"):
-        record = _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids)
-    if params.eval is not None:
-        with timer("eval_truth"):
-            truth.attach(record, verts_t, skinner.character.faces, params.eval, rng)
-    return record
+        rigid = cylinders.bone_rigid(src.globals, g_t)  # (k, 4, 4) asset frame
+        bones_t = cylinders.transform_bones(rigid, src.bones)  # (k, 6)
+        # stage 9: anchors carried by the skinning through their closest source triangle
+        fa, ba = src.face_idx[src.anchor_idx], src.bary[src.anchor_idx]
+        tri_s = src.vertices[c.faces[fa]]  # (a, 3, 3)
+        tri_t = verts_t[c.faces[fa]]
+        on_s = np.einsum("ac,aci->ai", ba, tri_s)
+        on_t = np.einsum("ac,aci->ai", ba, tri_t)
+        rot = _triangle_rotations(tri_s, tri_t)
+        anchors_t = on_t + np.einsum("aij,aj->ai", rot, src.points[src.anchor_idx] - on_s)
+        # what this target adds to the source's frame bounds: the paper's skeleton (see Source)
+        e_proj, e_bone, e_bones = src.exact if src.exact is not None else (src.proj, src.bone, src.bones)
+        bound_proj = _pair_kernels.transform(rigid, e_proj, e_bone.astype(np.int64))
+        bound_bones = bones_t if src.exact is None else cylinders.transform_bones(rigid, e_bones)
+        box = normalize.frame_bounds(src.frame, [verts_t, bound_proj, anchors_t, bound_bones.reshape(-1, 3)])
+    return Target(ids, rng, g_t, verts_t, tpts, tnrm, rigid, bones_t, anchors_t, box)
+
+
+def make_pairs(skinner: Skinner, src: Source, targets: list[Target], params: PairParams,
+               timer: StageTimer | None = None) -> list[PairRecord]:
+    """Stages 2, 10 and 11: the records of ``src`` and its ``targets``, in order.
+
+    One similarity ``N`` for the source and all its targets (the source's own point sets and
+    every target's, ``Source.frame_box`` and ``Target.box``), so every ``per="source"`` field is
+    the same array in each record (stored once per source); ``target_proj`` is
+    ``cylinders.carry_projections`` of the stored ``source_proj`` and ``bone_rigid``, as readers
+    derive it.
+    """
+    timer = timer or StageTimer()
+    if not targets:
+        return []
+    c = skinner.character
+    with timer("target"):
+        box = np.array([np.min([src.frame_box[0], *[t.box[0] for t in targets]], axis=0),
+                        np.max([src.frame_box[1], *[t.box[1] for t in targets]], axis=0)])
+        n_mat = normalize.normalization(src.frame, [], params.extent, bounds=box)
+        scale = float(np.cbrt(np.linalg.det(n_mat[:3, :3])))
+        rot_n = np.eye(4)
+        rot_n[:3, :3] = n_mat[:3, :3] / scale
+        n_inv = normalize.similarity_inverse(n_mat)
+
+        def stored(mat, p):  # (n, 3) float32 of mat applied to p
+            return _pair_kernels.transform(mat[None], p, float32=True)
+
+        def pts6(p, nrm):
+            return np.concatenate([stored(n_mat, p), stored(rot_n, nrm)], axis=1)
+
+        def bones_n(b):
+            return apply(n_mat, b.reshape(-1, 3)).reshape(-1, 6).astype(np.float32)
+
+        shared = {  # the per="source" fields: one array each, in every record of the source
+            "skinning": params.skinning, "source_points": pts6(src.points, src.normals),
+            "source_bone": src.bone.astype(np.int32), "anchor_idx": src.anchor_idx,
+            "source_proj": stored(n_mat, src.proj), "bone_names": list(c.joint_names),
+            "bone_parents": np.asarray(c.parents, dtype=np.int32), "source_bones": bones_n(src.bones),
+            "bone_radius": (src.radius * scale).astype(np.float32), "to_asset": n_inv,
+            "wrap_faces": int(len(src.wrap_faces)) if params.wrap else 0,
+        }
+    records = []
+    for t in targets:
+        with timer("target"):
+            target_points = pts6(t.points, t.normals)
+            anchors_n = apply(n_mat, t.anchors)
+            comp_idx, comp_dist = fps.fps_continue(target_points[:, :3].astype(np.float64), anchors_n,
+                                                   params.n_completion)
+            rigid_n = (n_mat @ t.rigid @ n_inv).astype(np.float32)  # (k, 4, 4) still rigid: N is a similarity
+            record = PairRecord(
+                **t.ids, **shared,
+                target_proj=cylinders.carry_projections(shared["source_proj"], rigid_n, shared["source_bone"]),
+                target_anchors=anchors_n.astype(np.float32),
+                target_points=target_points,
+                completion_anchors=target_points[comp_idx, :3].copy(),
+                completion_dist=np.asarray(comp_dist, dtype=np.float32),
+                target_bones=bones_n(t.bones),
+                bone_rigid=rigid_n,
+            )
+        if params.eval is not None:
+            with timer("eval_truth"):
+                truth.attach(record, t.vertices, c.faces, params.eval, t.rng)
+        records.append(record)
+    return records
+
+
+def make_pair(skinner: Skinner, src: Source, pose: Pose, params: PairParams, rng: np.random.Generator,
+              ids: dict, timer: StageTimer | None = None) -> PairRecord:
+    """The record of ``src`` with one target ``pose`` as its only target (``make_target`` then
+    ``make_pairs``): the source's frame then bounds this target alone."""
+    return make_pairs(skinner, src, [make_target(skinner, src, pose, params, rng, ids, timer)], params, timer)[0]
 
 
 def sample_target(skinner: Skinner, vertices: np.ndarray, params: PairParams, rng: np.random.Generator
@@ -410,74 +518,3 @@ def sample_target(skinner: Skinner, vertices: np.ndarray, params: PairParams, rn
         return pts, nrm
     return outer.sample_outer(vertices, c.faces, params.n_points, rng, sample_faces=skinner.sample_faces(),
                               parts=skinner.outer_parts(), grid=skinner.crossing_grid())
-
-
-def _target_record(skinner, src, g_t, verts_t, tpts, tnrm, params, ids) -> PairRecord:
-    """Stages 8-10 and the normalization for one target (see ``make_pair``)."""
-    c = skinner.character
-
-    rigid = cylinders.bone_rigid(src.globals, g_t)  # (k, 4, 4) asset frame
-    proj_t = _pair_kernels.transform(rigid, src.proj, src.bone.astype(np.int64))  # (n, 3)
-    bones_t = cylinders.transform_bones(rigid, src.bones)  # (k, 6)
-
-    # stage 9: anchors carried by the skinning through their closest source triangle
-    a_idx = src.anchor_idx
-    fa, ba = src.face_idx[a_idx], src.bary[a_idx]
-    tri_s = src.vertices[c.faces[fa]]  # (a, 3, 3)
-    tri_t = verts_t[c.faces[fa]]
-    on_s = np.einsum("ac,aci->ai", ba, tri_s)
-    on_t = np.einsum("ac,aci->ai", ba, tri_t)
-    rot = _triangle_rotations(tri_s, tri_t)
-    anchors_t = on_t + np.einsum("aij,aj->ai", rot, src.points[a_idx] - on_s)
-
-    # stage 2: one similarity for the pair; everything stored is in its frame (the source's own
-    # point sets were bounded once, in make_source)
-    bound_proj_t, bound_bones_t = proj_t, bones_t
-    if src.exact is not None:  # the paper's skeleton bounds the frame (see Source)
-        e_proj, e_bone, e_bones = src.exact
-        bound_proj_t = _pair_kernels.transform(rigid, e_proj, e_bone.astype(np.int64))
-        bound_bones_t = cylinders.transform_bones(rigid, e_bones)
-    n_mat = normalize.normalization(src.frame, [verts_t, bound_proj_t, anchors_t, bound_bones_t.reshape(-1, 3)],
-                                    params.extent, bounds=src.frame_box)
-    scale = float(np.cbrt(np.linalg.det(n_mat[:3, :3])))
-    rot_n = np.eye(4)
-    rot_n[:3, :3] = n_mat[:3, :3] / scale
-
-    def stored(mat, p):  # (n, 3) float32 of mat applied to p
-        return _pair_kernels.transform(mat[None], p, float32=True)
-
-    def pts6(p, nrm):
-        return np.concatenate([stored(n_mat, p), stored(rot_n, nrm)], axis=1)
-
-    source_points = pts6(src.points, src.normals)
-    target_points = pts6(tpts, tnrm)
-    anchors_n = apply(n_mat, anchors_t)
-    comp_idx, comp_dist = fps.fps_continue(target_points[:, :3].astype(np.float64), anchors_n,
-                                           params.n_completion)
-    n_inv = normalize.similarity_inverse(n_mat)
-    rigid_n = n_mat @ rigid @ n_inv  # (k, 4, 4) still rigid: N is a similarity
-
-    def bones_n(b):
-        return apply(n_mat, b.reshape(-1, 3)).reshape(-1, 6).astype(np.float32)
-
-    return PairRecord(
-        **ids,
-        skinning=params.skinning,
-        source_points=source_points,
-        source_bone=src.bone.astype(np.int32),
-        anchor_idx=a_idx,
-        source_proj=stored(n_mat, src.proj),
-        target_proj=stored(n_mat, proj_t),
-        target_anchors=anchors_n.astype(np.float32),
-        target_points=target_points,
-        completion_anchors=target_points[comp_idx, :3].copy(),
-        completion_dist=np.asarray(comp_dist, dtype=np.float32),
-        bone_names=list(c.joint_names),
-        bone_parents=np.asarray(c.parents, dtype=np.int32),
-        source_bones=bones_n(src.bones),
-        target_bones=bones_n(bones_t),
-        bone_radius=(src.radius * scale).astype(np.float32),
-        bone_rigid=rigid_n.astype(np.float32),
-        to_asset=n_inv,
-        wrap_faces=int(len(src.wrap_faces)) if params.wrap else 0,
-    )

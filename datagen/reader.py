@@ -13,7 +13,10 @@ One sample is a dict, column -> value (only the ``columns`` asked for):
 - strings -> str; ints / floats -> 0-d tensors (int32 / float64).
 
 ``collate`` stacks fixed-shape fields into a leading batch axis and keeps joint fields and
-strings as lists (k differs between characters).
+strings as lists (k differs between characters). ``PairDataset(batch_size=B)`` yields such
+batches itself (``DataLoader(batch_size=None)``), writing each batch once from the decoded row
+groups: the fast path. ``target_proj`` is derived from the stored arrays
+(``shards.schema.DERIVED``), the same bits the builder computed.
 
 With DataLoader workers, each sample is written into a shared-memory segment that the worker
 reuses once the consumer has dropped its tensors (``worker_shm``); ``collate`` in a worker
@@ -28,19 +31,22 @@ written once by atomic rename, never rewritten in place, which a mapping would n
 reading thread keeps at most OPEN_SHARDS shards open (least recently used closed first), so a
 dataset of thousands of shards does not exhaust file descriptors.
 
-Splitting: the work unit is one Parquet row group (``writer.ROW_GROUP_ROWS`` rows). Per epoch the
-units are permuted (``seed``, ``epoch``) into one sequence of rows; rank ``r`` of ``W`` takes the
-contiguous rows ``[r T / W, (r + 1) T / W)`` of that sequence (T rows in all), as segments of
-row groups (a row group on a boundary is shared by two ranks, each decoding it and keeping its
-part), and deals its segments round-robin to its ``num_workers`` DataLoader workers. Every row is
-read exactly once per epoch over all ranks and workers, deterministically; ranks differ by at
-most one row. With ``drop_last=True`` (the default when ``world_size > 1``, as under
-``torch.distributed``) every rank reads exactly ``T // W`` rows and the last ``T % W`` rows of the
-epoch's order are dropped (other rows each epoch), so a DDP loop sees the same number of steps
-on every rank, as with torch's ``DistributedSampler`` or mosaicml streaming.
+Splitting: the work unit is one Parquet row group (whole sources, ``writer.ROW_GROUP_PAIRS``
+pairs at most); rows here are pairs (a source's targets in order). Per epoch the units are
+permuted (``seed``, ``epoch``) into one sequence of pairs; rank ``r`` of ``W`` takes the
+contiguous pairs ``[r T / W, (r + 1) T / W)`` of that sequence (T pairs in all), and its
+``num_workers`` DataLoader workers each take a contiguous share of those (``worker_rows``) whose
+size depends only on the rank's pair count (in whole batches when the dataset batches). A row
+group on a boundary is decoded by each reader of it, each keeping its part. Every pair is read
+exactly once per epoch over all ranks and workers, deterministically; ranks differ by at most one
+pair. With ``drop_last=True`` (the default when ``world_size > 1``, as under
+``torch.distributed``) every rank reads exactly ``T // W`` pairs and the last ``T % W`` of the
+epoch's order are dropped (other pairs each epoch), so every rank's workers get the same shares
+and a DDP loop takes the same number of steps on every rank for any ``batch_size`` and
+``num_workers``, as with torch's ``DistributedSampler``.
 Within a consumer a shuffle buffer of ``buffer_size`` rows mixes rows across row groups
-(memory: ``buffer_size`` x ~2.6 MB at full size, plus READ_AHEAD decoded row groups without
-workers).
+(memory: the decoded row groups its pairs view, ~10 MB each at full size: ~20 of them with the
+default buffer, plus READ_AHEAD without workers).
 
 Errors: a row group that cannot be decoded (a corrupt or truncated shard) raises
 ``ShardReadError`` naming the shard, the row group and ``datagen validate``. With
@@ -66,7 +72,8 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from . import worker_shm
 from .record import FIELDS
-from .shards.schema import column_to_numpy
+from .shards.schema import (DERIVED, SCHEMA_VERSION, row_group_pairs, schema_metadata, schema_version_message,
+                            stored_columns, table_pairs)
 from .shards.writer import INDEX_NAME, read_index, shard_files
 
 DEFAULT_BUFFER = 64  # rows held by each consumer's shuffle buffer
@@ -87,6 +94,16 @@ def _read_error(path: str, group: int | None, exc: BaseException) -> ShardReadEr
     folder = Path(path).parent.parent if (Path(path).parent.parent / INDEX_NAME).is_file() else Path(path).parent
     reason = " ".join(str(exc).split())  # Arrow's messages span lines
     return ShardReadError(f"{where}: {type(exc).__name__}: {reason} (run `datagen validate {folder}` to check the folder)")
+
+
+def _check_version(path: str, schema: pa.Schema) -> None:
+    """ValueError naming ``path`` when it is not a shard of this schema version."""
+    try:
+        version = schema_metadata(schema).get("schema_version")
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    if version != SCHEMA_VERSION:
+        raise ValueError(f"{path}: {schema_version_message(version)}")
 
 
 # --- shard discovery ------------------------------------------------------------------------
@@ -128,7 +145,7 @@ class _Shards:
         if not shards:
             raise ValueError(f"{root}: no shards" + ("" if split is None else f" in split {split!r}"))
         self.paths = [str(p) for p, _ in shards]
-        self.units: list[tuple[int, int, int]] = []  # (shard index, row group, rows)
+        self.units: list[tuple[int, int, int]] = []  # (shard index, row group, pairs)
         schema = None
         for i, p in enumerate(self.paths):
             try:
@@ -137,9 +154,10 @@ class _Shards:
                 raise _read_error(p, None, e) from e
             if schema is None:
                 schema = md.schema.to_arrow_schema()
-            self.units += [(i, g, md.row_group(g).num_rows) for g in range(md.num_row_groups)
-                           if md.row_group(g).num_rows > 0]
-        names = schema.names
+                _check_version(p, schema)
+            self.units += [(i, g, n) for g, n in enumerate(row_group_pairs(md)) if n > 0]
+        stored = schema.names
+        names = [n for n in FIELDS if n in stored or (n in DERIVED and all(d in stored for d in DERIVED[n][0]))]
         if columns is None:
             columns = names
         else:
@@ -148,7 +166,7 @@ class _Shards:
             if unknown:
                 raise ValueError(f"unknown column(s) {unknown}: expected names from {names}")
         self.columns = list(dict.fromkeys(columns))
-        self.fields = {c: schema.field(c) for c in self.columns}
+        self.stored = stored_columns(self.columns)  # what is decoded
         self.cast = {} if keep_float16 else {np.dtype(np.float16): np.dtype(np.float32)}  # stored -> returned
         self._local = threading.local()  # per thread: {shard index: open ParquetFile}
         self._pid = os.getpid()
@@ -176,15 +194,14 @@ class _Shards:
                 files.popitem(last=False)  # closed once unreferenced (decoded tables keep their memory)
         files[shard] = pf
         try:
-            return pf.read_row_group(group, columns=self.columns, use_threads=_arrow_threads() > 1)
+            return pf.read_row_group(group, columns=self.stored, use_threads=_arrow_threads() > 1)
         except (OSError, pa.ArrowException) as e:
             raise _read_error(self.paths[shard], group, e) from e
 
-    def read_segment(self, seg: tuple[int, int, int]) -> pa.Table:
-        """Rows ``[start, stop)`` of row group ``u`` for ``seg = (u, start, stop)``."""
+    def read_segment(self, seg: tuple[int, int, int]) -> list[dict]:
+        """Pairs ``[start, stop)`` of row group ``u`` for ``seg = (u, start, stop)`` (``rows``)."""
         u, start, stop = seg
-        table = self.read_table(u)
-        return table if (start, stop) == (0, table.num_rows) else table.slice(start, stop - start)
+        return self.rows(self.read_table(u), start, stop)
 
     def iter_segments(self, segments: list[tuple[int, int, int]], on_error: str = "raise"):
         """The samples of each segment in turn (one list per segment, in file order, each sample
@@ -210,7 +227,7 @@ class _Shards:
 
         for seg, result in tables():
             try:
-                table = result()
+                rows = result()
             except ShardReadError as e:
                 if on_error == "raise":
                     raise
@@ -219,18 +236,15 @@ class _Shards:
                     warnings.warn(f"skipping undecodable row groups of {self.paths[shard]}: {e}", stacklevel=2)
                 skipped[shard] = skipped.get(shard, 0) + seg[2] - seg[1]
                 continue
-            yield self.to_samples(table)
+            yield rows
         if skipped:
             warnings.warn(f"skipped {sum(skipped.values())} rows of {len(skipped)} shard(s) this epoch "
                           f"(on_error='skip'): {', '.join(self.paths[s] for s in sorted(skipped))}", stacklevel=2)
 
-    def to_samples(self, table: pa.Table) -> list[dict]:
-        return [self.own(row) for row in self.rows(table)]
-
-    def rows(self, table: pa.Table) -> list[dict]:
-        """The rows of ``table``: dicts of read-only numpy views of the Arrow buffers (no copy)."""
-        cols = {name: column_to_numpy(table.column(name), self.fields[name]) for name in self.columns}
-        return [{name: col[r] for name, col in cols.items()} for r in range(table.num_rows)]
+    def rows(self, table: pa.Table, start: int = 0, stop: int | None = None) -> list[dict]:
+        """Pairs ``[start, stop)`` of a decoded row group: dicts of read-only numpy views of the
+        Arrow buffers (no copy; a source's arrays shared by its pairs), derived fields computed."""
+        return table_pairs(table, self.columns, start, stop)
 
     def own(self, row: dict) -> dict:
         """``row`` as a sample that owns its memory: in a DataLoader worker one pooled
@@ -257,14 +271,7 @@ def _arrow_threads() -> int:
 
 def _owned(row: dict, cast: dict) -> dict:
     """``row`` with arrays and numpy scalars as tensors that own writable memory (one copy)."""
-    out = {}
-    for name, v in row.items():
-        if isinstance(v, (np.ndarray, np.generic)):
-            own = np.empty(np.shape(v), cast.get(v.dtype, v.dtype))
-            worker_shm.copy_into(own, np.asarray(v))
-            v = torch.from_numpy(own)
-        out[name] = v
-    return out
+    return {name: _own_value(v, cast) for name, v in row.items()}
 
 
 def _rank_world(rank: int | None, world_size: int | None) -> tuple[int, int]:
@@ -299,6 +306,10 @@ class PairDataset(IterableDataset):
     keep_float16 : return float16-stored arrays as float16 instead of float32
     on_error : "raise" (default) a ``ShardReadError`` naming the shard and row group, or "skip"
       undecodable row groups with a warning
+    batch_size : None (default) yields samples (batch them with ``DataLoader(batch_size=B,
+      collate_fn=collate)``); B yields batches of B pairs as ``collate`` makes them, each written
+      once (into one shared-memory segment in a worker), for ``DataLoader(batch_size=None)``:
+      the fast path. Either way every rank takes the same number of steps (module docstring).
 
     Call ``set_epoch(e)`` before each epoch (with ``persistent_workers=False``, the default, so
     that workers see it).
@@ -306,10 +317,15 @@ class PairDataset(IterableDataset):
 
     def __init__(self, root, split=None, columns=None, shuffle: bool = True, seed: int = 0,
                  buffer_size: int = DEFAULT_BUFFER, rank: int | None = None, world_size: int | None = None,
-                 drop_last: bool | None = None, keep_float16: bool = False, on_error: str = "raise"):
+                 drop_last: bool | None = None, keep_float16: bool = False, on_error: str = "raise",
+                 batch_size: int | None = None):
         super().__init__()
         if not isinstance(buffer_size, int) or buffer_size < 1:
             raise ValueError(f"buffer_size={buffer_size!r}: expected a positive integer")
+        if batch_size is not None and (not isinstance(batch_size, int) or isinstance(batch_size, bool)
+                                       or batch_size < 1):
+            raise ValueError(f"batch_size={batch_size!r}: expected None or a positive integer")
+        self.batch_size = batch_size
         if on_error not in ON_ERROR:
             raise ValueError(f"on_error={on_error!r}: expected one of {ON_ERROR}")
         self._shards = _Shards(root, split, columns, keep_float16)
@@ -337,9 +353,9 @@ class PairDataset(IterableDataset):
         total, w, r = self.num_rows, self.world_size, self.rank
         return total // w if self.drop_last else (r + 1) * total // w - r * total // w
 
-    def segments_for(self, worker: int = 0, workers: int = 1) -> list[tuple[int, int, int]]:
-        """What DataLoader worker ``worker`` of ``workers`` of this rank reads this epoch, in
-        order: (row-group unit, first row, end row) segments of its rank's contiguous rows."""
+    def rank_rows(self) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """This epoch's order: (units in order, first row of each plus the total (units + 1,),
+        this rank's first row, its end row)."""
         order = np.arange(len(self._shards.units))
         if self.shuffle:
             order = np.random.default_rng([self.seed, self.epoch]).permutation(order)  # (units,)
@@ -347,28 +363,49 @@ class PairDataset(IterableDataset):
         starts = np.concatenate([[0], np.cumsum(rows)])  # (units + 1,) first row of each unit
         total, w, r = int(starts[-1]), self.world_size, self.rank
         lo, hi = (r * (total // w), (r + 1) * (total // w)) if self.drop_last else (r * total // w, (r + 1) * total // w)
+        return order, starts, lo, hi
+
+    def worker_rows(self, worker: int = 0, workers: int = 1) -> tuple[int, int]:
+        """The rows ``[lo, hi)`` of the epoch's order that DataLoader worker ``worker`` of
+        ``workers`` of this rank reads: a contiguous share of its rank's rows whose size depends
+        only on the rank's row count (the same on every rank with ``drop_last``), in whole
+        batches of ``batch_size`` when the dataset batches (the last worker takes the partial
+        batch at the rank's end, when there is one)."""
+        _, _, lo, hi = self.rank_rows()
+        n, b = hi - lo, self.batch_size or 1
+        full = n // b  # whole batches of the rank
+        cut = [lo + (i * full // workers) * b for i in range(workers)] + [hi]
+        return cut[worker], cut[worker + 1]
+
+    def segments_for(self, worker: int = 0, workers: int = 1) -> list[tuple[int, int, int]]:
+        """What DataLoader worker ``worker`` of ``workers`` of this rank reads this epoch, in
+        order: (row-group unit, first pair, end pair) segments of its rows (``worker_rows``)."""
+        order, starts, _, _ = self.rank_rows()
+        lo, hi = self.worker_rows(worker, workers)
         first = int(np.searchsorted(starts, lo, side="right")) - 1
         segs = []
         for i in range(max(first, 0), len(order)):
             if starts[i] >= hi:
                 break
             segs.append((int(order[i]), int(max(lo - starts[i], 0)), int(min(hi, starts[i + 1]) - starts[i])))
-        return segs[worker::workers]
+        return segs
 
-    def __iter__(self):
+    def _pairs(self):
+        """This consumer's pairs this epoch, in order (shuffled through the buffer when asked):
+        read-only views of the decoded row groups."""
         info = get_worker_info()
         workers, worker = (1, 0) if info is None else (info.num_workers, info.id)
         segments = self.segments_for(worker, workers)
         if not self.shuffle:
-            for samples in self._shards.iter_segments(segments, self.on_error):
-                yield from samples
+            for rows in self._shards.iter_segments(segments, self.on_error):
+                yield from rows
             return
         consumers = self.world_size * workers
         consumer = self.rank * workers + worker
         rng = np.random.default_rng([self.seed, self.epoch, consumer, consumers])
         buf: list[dict] = []
-        for samples in self._shards.iter_segments(segments, self.on_error):
-            for s in samples:
+        for rows in self._shards.iter_segments(segments, self.on_error):
+            for s in rows:
                 if len(buf) < self.buffer_size:
                     buf.append(s)
                     continue
@@ -379,6 +416,20 @@ class PairDataset(IterableDataset):
             j = int(rng.integers(len(buf)))
             buf[j], buf[-1] = buf[-1], buf[j]
             yield buf.pop()
+
+    def __iter__(self):
+        if self.batch_size is None:
+            for pair in self._pairs():
+                yield self._shards.own(pair)
+            return
+        batch = []
+        for pair in self._pairs():
+            batch.append(pair)
+            if len(batch) == self.batch_size:
+                yield _batch(batch, self._shards.cast)
+                batch = []
+        if batch:
+            yield _batch(batch, self._shards.cast)
 
 
 class PairMapDataset(Dataset):
@@ -421,6 +472,42 @@ class PairMapDataset(Dataset):
                 self._cache.pop(next(iter(self._cache)))
             self._cache[u] = rows
         return self._shards.own(rows[i - self._starts[u]])
+
+
+def _own_value(v, cast: dict):
+    if isinstance(v, (np.ndarray, np.generic)):
+        own = np.empty(np.shape(v), cast.get(v.dtype, v.dtype))
+        worker_shm.copy_into(own, np.asarray(v))
+        return torch.from_numpy(own)
+    return v
+
+
+def _batch(pairs: list[dict], cast: dict) -> dict:
+    """Pairs (read-only views) as the batch ``collate`` makes of their samples, each value
+    written once: into one pooled shared-memory segment in a DataLoader worker, else into
+    fresh tensors. ``cast`` : stored dtype -> returned dtype."""
+    out = {}
+    for key in pairs[0]:
+        vals = [p[key] for p in pairs]
+        kind = FIELDS[key].kind if key in FIELDS else None
+        first = vals[0]
+        stackable = kind in ("array", "int", "float") and isinstance(first, (np.ndarray, np.generic)) and \
+            all(np.shape(v) == np.shape(first) and v.dtype == first.dtype for v in vals)
+        out[key] = worker_shm.Stack(vals) if stackable else vals
+    shared = worker_shm.share(out, cast)
+    if shared is not out:
+        return shared
+    res = {}
+    for key, vals in out.items():
+        if isinstance(vals, worker_shm.Stack):
+            first = np.asarray(vals[0])
+            dst = np.empty((len(vals), *first.shape), cast.get(first.dtype, first.dtype))
+            for i, v in enumerate(vals):
+                worker_shm.copy_into(dst[i], np.asarray(v))
+            res[key] = torch.from_numpy(dst)
+        else:
+            res[key] = [_own_value(v, cast) for v in vals]
+    return res
 
 
 def collate(batch: list[dict]) -> dict:

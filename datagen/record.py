@@ -1,10 +1,12 @@
 """The pair record: the one type that flows from pair synthesis to the shards (the trainer's contract).
 
-Frames and units: every coordinate is in the pair's **normalized canonical frame** (see
+Frames and units: every coordinate is in the **source's normalized canonical frame** (see
 ``geometry/normalize.py``): a similarity transform ``N`` of the source pose's asset world space
-(hips frame when known, centred and scaled so source and target fit in ``[-0.95, 0.95]^3``).
-``to_asset`` maps normalized coordinates back to the asset's world coordinates (file units).
-Normals are unit vectors in the same frame. Points are stored as ``(x, y, z, nx, ny, nz)``.
+(hips frame when known, centred and scaled so the source and every target built from it fit in
+``[-0.95, 0.95]^3``), shared by all pairs of one source, so a source's arrays are the same for
+each of its targets and shards store them once (``per="source"`` fields). ``to_asset`` maps
+normalized coordinates back to the asset's world coordinates (file units). Normals are unit
+vectors in the same frame. Points are stored as ``(x, y, z, nx, ny, nz)``.
 
 Sizes: ``n`` surface points (32768), ``a`` anchors (4096), ``c`` completion anchors (512),
 ``k`` joints (the character's skeleton).
@@ -32,43 +34,48 @@ class FieldSpec(NamedTuple):
     """How one record field is typed: ``kind`` is "str", "int", "float", "array" (fixed shape,
     sizes from the pair parameters) or "joint" (first axis = the skeleton's k); ``shape`` uses
     the symbols n, a, c, k (and s, u, m). An ``optional`` field is a column only when the size
-    of its first axis is not 0 (the evaluation ground truth); its record value is None then."""
+    of its first axis is not 0 (the evaluation ground truth); its record value is None then.
+    ``per`` says what the value belongs to: "source" (the same for every target of a source,
+    stored once per source), "pair" (one per target) or "derived" (not stored: computed from
+    stored fields by the one function the builder uses, ``DERIVED``)."""
 
     kind: str
     dtype: str
     shape: tuple
     doc: str
     optional: bool = False
+    per: str = "pair"
 
 
 #: Every field, its type and meaning: declared once; ``shards/schema.py`` derives the Arrow
 #: schema from it and ``validate`` checks against it.
 FIELDS: dict[str, FieldSpec] = {
     "pair_id": FieldSpec("str", "str", (), "unique id: '<character>|<src motion>:<frame>|<tgt motion>:<frame>|<skinning>'"),
-    "split": FieldSpec("str", "str", (), "split name (train, test, ...)"),
-    "character": FieldSpec("str", "str", (), "character id (file name or procedural id)"),
-    "source_motion": FieldSpec("str", "str", (), "source clip id, 'rest' for the bind pose"),
-    "source_frame": FieldSpec("int", "int32", (), "source frame index, -1 for the bind pose"),
+    "split": FieldSpec("str", "str", (), "split name (train, test, ...)", per="source"),
+    "character": FieldSpec("str", "str", (), "character id (file name or procedural id)", per="source"),
+    "source_motion": FieldSpec("str", "str", (), "source clip id, 'rest' for the bind pose", per="source"),
+    "source_frame": FieldSpec("int", "int32", (), "source frame index, -1 for the bind pose", per="source"),
     "target_motion": FieldSpec("str", "str", (), "target clip id, 'rest' for the bind pose"),
     "target_frame": FieldSpec("int", "int32", (), "target frame index, -1 for the bind pose"),
-    "skinning": FieldSpec("str", "str", (), "'lbs' or 'dqs'"),
-    "source_points": FieldSpec("array", "float32", ("n", 6), "points + unit normals sampled on the wrapped source"),
-    "source_bone": FieldSpec("array", "int32", ("n",), "joint of largest blended skin weight per source point"),
-    "anchor_idx": FieldSpec("array", "int32", ("a",), "FPS order of anchors, indices into source_points"),
-    "source_proj": FieldSpec("array", "float32", ("n", 3), "source points projected on their bone's cylinder"),
-    "target_proj": FieldSpec("array", "float32", ("n", 3), "bone_rigid[source_bone] applied to source_proj"),
+    "skinning": FieldSpec("str", "str", (), "'lbs' or 'dqs'", per="source"),
+    "source_points": FieldSpec("array", "float32", ("n", 6), "points + unit normals sampled on the wrapped source", per="source"),
+    "source_bone": FieldSpec("array", "int32", ("n",), "joint of largest blended skin weight per source point", per="source"),
+    "anchor_idx": FieldSpec("array", "int32", ("a",), "FPS order of anchors, indices into source_points", per="source"),
+    "source_proj": FieldSpec("array", "float32", ("n", 3), "source points projected on their bone's cylinder", per="source"),
+    "target_proj": FieldSpec("array", "float32", ("n", 3), "bone_rigid[source_bone] applied to source_proj (not stored: "
+                             "geometry.cylinders.carry_projections of the stored arrays)", per="derived"),
     "target_anchors": FieldSpec("array", "float32", ("a", 3), "anchors carried to the target pose by skinning"),
     "target_points": FieldSpec("array", "float32", ("n", 6), "points + unit normals sampled on the clean target"),
     "completion_anchors": FieldSpec("array", "float32", ("c", 3), "FPS continuation over target_points from target_anchors"),
     "completion_dist": FieldSpec("array", "float32", ("c",), "distance of each completion anchor at selection (non-increasing)"),
-    "bone_names": FieldSpec("joint", "str", ("k",), "joint names of the character"),
-    "bone_parents": FieldSpec("joint", "int32", ("k",), "parent joint index, -1 for roots"),
-    "source_bones": FieldSpec("joint", "float32", ("k", 6), "bone (head xyz, tail xyz) in the source pose"),
+    "bone_names": FieldSpec("joint", "str", ("k",), "joint names of the character", per="source"),
+    "bone_parents": FieldSpec("joint", "int32", ("k",), "parent joint index, -1 for roots", per="source"),
+    "source_bones": FieldSpec("joint", "float32", ("k", 6), "bone (head xyz, tail xyz) in the source pose", per="source"),
     "target_bones": FieldSpec("joint", "float32", ("k", 6), "bone (head xyz, tail xyz) in the target pose"),
-    "bone_radius": FieldSpec("joint", "float32", ("k",), "cylinder radius per bone (0.25 x source bone length)"),
+    "bone_radius": FieldSpec("joint", "float32", ("k",), "cylinder radius per bone (0.25 x source bone length)", per="source"),
     "bone_rigid": FieldSpec("joint", "float32", ("k", 4, 4), "rigid motion per bone, source -> target, normalized frame"),
-    "to_asset": FieldSpec("array", "float64", (4, 4), "normalized frame -> asset world coordinates (source pose)"),
-    "wrap_faces": FieldSpec("int", "int32", (), "face count of the alpha wrap (0 when wrap is off)"),
+    "to_asset": FieldSpec("array", "float64", (4, 4), "normalized frame -> asset world coordinates (source pose)", per="source"),
+    "wrap_faces": FieldSpec("int", "int32", (), "face count of the alpha wrap (0 when wrap is off)", per="source"),
     "eval_surface": FieldSpec("array", "float32", ("s", 6), "points + unit normals on the clean target's outer "
                               "surface (or all of it: schema metadata eval.surface_mode)", True),
     "eval_volume": FieldSpec("array", "float32", ("u", 3), "uniform points in [-1, 1]^3", True),

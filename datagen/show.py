@@ -36,9 +36,9 @@ def read_pair(shard_dir: str | Path, pair_id: str) -> dict:
     for path, _ in discover_shards(shard_dir):
         pf = pq.ParquetFile(path)
         for g in range(pf.metadata.num_row_groups):
-            ids = pf.read_row_group(g, columns=["pair_id"]).column("pair_id")
+            ids = pf.read_row_group(g, columns=["pair_id"]).column("pair_id").combine_chunks().flatten()
             hit = pc.index(ids, pair_id).as_py()
-            if hit >= 0:
+            if hit >= 0:  # the hit-th pair of the row group's sources
                 return row_to_arrays(pf.read_row_group(g), hit)
     raise ConfigError(f"pair {pair_id!r} is not in {shard_dir} (its pair ids are in each shard's pair_id column)")
 

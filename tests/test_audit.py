@@ -367,7 +367,7 @@ def test_show_page_renders_and_toggles_each_layer(tmp_path, monkeypatch):
     assert cli(["build", str(mp), "--out", str(shards), "--quiet"]) == 0
     import pyarrow.parquet as pq
 
-    pid = pq.read_table(next(shards.glob("train/*.parquet")), columns=["pair_id"]).column(0)[0].as_py()
+    pid = pq.read_table(next(shards.glob("train/*.parquet")), columns=["pair_id"]).column(0)[0][0].as_py()
     page = tmp_path / "pair.html"
     assert cli(["show", str(shards), "--pair", pid, "-o", str(page)]) == 0
     assert cli(["show", str(shards), "--pair", "nope", "-o", str(page)]) == 1  # names the pair and folder

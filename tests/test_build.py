@@ -145,7 +145,7 @@ pairs_per_shard = 6
 
     plan = make_plan(load_manifest(m))
     pairs = plan.pairs()
-    bad_chars = {"truncated.glb", "nan_weights.glb"}
+    bad_chars = {"truncated.glb"}  # nan_weights.glb: its NaN rows repaired (not strict_weights)
     expected = {p.pair_id: ("load_character" if p.character in bad_chars else "retarget")
                 for p in pairs if p.character in bad_chars
                 or "zz_unknown_joints.bvh" in (p.source.motion, p.target.motion)}
@@ -166,10 +166,11 @@ pairs_per_shard = 6
     for f in fails:
         if f["stage"] == "load_character":
             assert f["exception"] in ("AssetFormatError", "SkinError"), f
-            assert ("truncated.glb" in f["message"]) or ("nan_weights.glb" in f["message"] and "NaN" in f["message"])
+            assert "truncated.glb" in f["message"]
         if f["stage"] == "retarget":
             assert f["exception"] == "RetargetError"
-    rows = {pid for p in out.rglob("shard-*.parquet") for pid in pq.read_table(p, columns=["pair_id"])["pair_id"].to_pylist()}
+    rows = {pid for p in out.rglob("shard-*.parquet") for ids in pq.read_table(p, columns=["pair_id"])["pair_id"].to_pylist()
+            for pid in ids}
     assert rows == {p.pair_id for p in pairs} - set(expected)
     assert cli(["validate", str(out)]) == 0
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]

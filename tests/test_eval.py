@@ -18,6 +18,7 @@ from datagen.eval import metrics as M
 from datagen.eval import truth
 from datagen.geometry import outer
 from datagen.geometry.correspond import MeshQuery
+from datagen.geometry.transforms import apply
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -196,7 +197,7 @@ def test_schema_without_eval_is_unchanged_and_optional_columns_follow_the_sizes(
     with_eval = arrow_schema(64, 16, 8, eval=ev)
     assert with_eval.names[len(base.names):] == ["eval_surface", "eval_volume", "eval_sdf", "eval_inside"]
     assert schema_metadata(with_eval)["eval"] == ev
-    assert with_eval.field("eval_inside").type.value_type == pa.bool_()
+    assert with_eval.field("eval_inside").type.value_type.value_type == pa.bool_()  # a list per source
     with pytest.raises(ValueError, match="surface_mode"):
         arrow_schema(64, 16, 8, eval={"surface": 1, "volume": 1, "near": 0})
     rec = synthetic_record("a|b", np.random.default_rng(0))
@@ -232,6 +233,13 @@ def only_shard(folder):
     """The one shard file of a split folder."""
     (path,) = sorted(folder.glob("shard-*.parquet"))
     return path
+
+
+def read(path, columns=None):
+    """A shard as one row per pair (``pairs_table``)."""
+    from datagen.shards.schema import pairs_table, stored_columns
+
+    return pairs_table(pq.read_table(path, columns=columns and stored_columns(columns)))
 
 
 TINY = """
@@ -296,7 +304,7 @@ def test_shards_carry_ground_truth_only_where_asked_and_validate(built):
     from datagen.shards.validate import validate_dir
 
     assert validate_dir(built / "on") == []
-    test = pq.read_table(only_shard(built / "on" / "test"))
+    test = read(only_shard(built / "on" / "test"))
     meta = schema_metadata(test.schema)
     assert meta["eval"] == {"surface": 50000, "volume": 20000, "near": 600, "surface_mode": "outer"}
     assert test.num_rows == 3
@@ -315,14 +323,14 @@ def test_other_readers_read_the_ground_truth(built, tmp_path, monkeypatch):
     from datagen.reader import PairDataset
 
     path = only_shard(built / "on" / "test")
-    want = pq.read_table(path, columns=["eval_inside", "eval_sdf"]).to_pylist()
+    want = read(path, ["eval_inside", "eval_sdf"]).to_pylist()
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
     ds = datasets.load_dataset("parquet", data_files=str(path), split="train", cache_dir=str(tmp_path / "hfc"))
-    assert ds[1]["eval_inside"] == want[1]["eval_inside"]
-    assert pl.read_parquet(path, columns=["eval_inside"])["eval_inside"].to_list()[2] == want[2]["eval_inside"]
-    [(n, inside)] = duckdb.sql(f"select count(distinct r), sum(b::int) from (select pair_id as r, unnest(eval_inside) "
-                               f"as b from '{path}')").fetchall()
+    assert ds.num_rows == 1 and ds[0]["eval_inside"][1] == want[1]["eval_inside"]  # one source, 3 targets
+    assert pl.read_parquet(path, columns=["eval_inside"])["eval_inside"].to_list()[0][2] == want[2]["eval_inside"]
+    [(n, inside)] = duckdb.sql(f"select count(distinct r), sum(b::int) from (select r, unnest(l) as b from (select "
+                               f"unnest(pair_id) as r, unnest(eval_inside) as l from '{path}'))").fetchall()
     assert (n, inside) == (3, sum(sum(r["eval_inside"]) for r in want))
     sample = next(iter(PairDataset(built / "on", split="test", columns=["eval_inside", "eval_sdf"], shuffle=False)))
     assert sample["eval_inside"].dtype.is_floating_point is False and sample["eval_inside"].shape == (20000,)
@@ -332,8 +340,8 @@ def test_other_readers_read_the_ground_truth(built, tmp_path, monkeypatch):
 def test_ground_truth_leaves_every_other_column_unchanged(built):
     from datagen.shards.schema import schema_metadata
 
-    on = pq.read_table(only_shard(built / "on" / "test"))
-    off = pq.read_table(only_shard(built / "off" / "test"))
+    on = read(only_shard(built / "on" / "test"))
+    off = read(only_shard(built / "off" / "test"))
     assert off.num_rows == 3 and on.select(off.column_names).equals(off)
     m_on, m_off = schema_metadata(on.schema), schema_metadata(off.schema)
     del m_on["eval"]
@@ -344,16 +352,19 @@ def test_validate_reports_bad_ground_truth(built, tmp_path):
     from datagen.shards.validate import validate_shard
 
     table = pq.read_table(only_shard(built / "on" / "test"))
-    inside = table.column("eval_inside").combine_chunks()
-    flags = inside.values.to_numpy(zero_copy_only=False).copy()
-    flags[7] = not flags[7]  # row 0, point 7
-    sdf = table.column("eval_near_sdf").combine_chunks()
-    vals = sdf.values.to_numpy().copy()
-    vals[600 + 5] = np.nan  # row 1
-    t2 = table.set_column(table.schema.get_field_index("eval_inside"), table.schema.field("eval_inside"),
-                          pa.FixedSizeListArray.from_arrays(pa.array(flags), type=inside.type))
-    t2 = t2.set_column(t2.schema.get_field_index("eval_near_sdf"), t2.schema.field("eval_near_sdf"),
-                       pa.FixedSizeListArray.from_arrays(pa.array(vals, pa.float32()), type=sdf.type))
+
+    def edited(name, edit):  # the column with its flat per-pair values edited
+        col = table.column(name).combine_chunks()  # list<fixed_size_list>: the source's targets
+        vals = col.values.values.to_numpy(zero_copy_only=False).copy()
+        edit(vals)
+        inner = pa.FixedSizeListArray.from_arrays(pa.array(vals, col.type.value_type.value_type),
+                                                  type=col.type.value_type)
+        return pa.ListArray.from_arrays(col.offsets, inner, type=col.type)
+
+    t2 = table
+    for name, edit in (("eval_inside", lambda v: v.__setitem__(7, not v[7])),  # pair 0, point 7
+                       ("eval_near_sdf", lambda v: v.__setitem__(600 + 5, np.nan))):  # pair 1
+        t2 = t2.set_column(t2.schema.get_field_index(name), t2.schema.field(name), edited(name, edit))
     pq.write_table(t2, tmp_path / "bad.parquet")
     got = {(p.row, p.column, p.check) for p in validate_shard(tmp_path / "bad.parquet")}
     assert got == {(0, "eval_inside", "eval_sign"), (1, "eval_near_sdf", "finite")}  # NaN: no sign problem
@@ -369,7 +380,7 @@ def _targets(built) -> dict:
     from datagen.geometry.normalize import similarity_inverse
     from datagen.geometry.transforms import apply
 
-    rows = pq.read_table(only_shard(built / "on" / "test"), columns=["pair_id", "to_asset"]).to_pylist()
+    rows = read(only_shard(built / "on" / "test"), ["pair_id", "to_asset"]).to_pylist()
     name = "test/" + only_shard(built / "on" / "test").name
     meshes = baseline_meshes(load_build(built / "on")[0], name, {r["pair_id"] for r in rows},
                              "clean-target")
@@ -401,7 +412,7 @@ def test_eval_cli_scores_lists_missing_and_records_failures(built, tmp_path):
     from datagen.cli import main as cli
     from datagen.eval.report import baseline_meshes, evaluate, safe_id
 
-    ids = pq.read_table(only_shard(built / "on" / "test"), columns=["pair_id"]).column(0).to_pylist()
+    ids = read(only_shard(built / "on" / "test"), ["pair_id"]).column("pair_id").to_pylist()
     plan, _ = load_build(built / "on")
     meshes = baseline_meshes(plan, "test/" + only_shard(built / "on" / "test").name, set(ids), "clean-target")
     pred = tmp_path / "pred"
@@ -440,11 +451,16 @@ def test_stress_manifest_builds_with_ground_truth_and_is_flagged(built, tmp_path
     assert doc["eval"]["splits"] == ["test"] and doc["eval"]["near"] == 600
     assert cli(["build", str(stress), "--out", str(tmp_path / "s"), "--quiet"]) == 0
     assert validate_dir(tmp_path / "s") == []
-    one = pq.read_table(only_shard(tmp_path / "s" / "test")).to_pylist()
+    one = read(only_shard(tmp_path / "s" / "test")).to_pylist()
     assert len(one) == 1
-    full = {r["pair_id"]: r for r in pq.read_table(only_shard(built / "on" / "test")).to_pylist()}
-    for col in ("eval_surface", "eval_volume", "eval_sdf", "eval_inside", "eval_near", "target_points"):
-        assert one[0][col] == full[one[0]["pair_id"]][col]  # the same pair, the same bytes
+    full = {r["pair_id"]: r for r in read(only_shard(built / "on" / "test")).to_pylist()}
+    # the same pair, the same draws: alone in its source here, so in a frame of its own (the
+    # full build's source frame holds its 3 targets); its surface samples are equal in asset
+    # coordinates (the volume and near-surface sets are drawn in the frame's units)
+    ref = full[one[0]["pair_id"]]
+    for col in ("eval_surface", "target_points"):
+        got, want = (apply(np.reshape(r["to_asset"], (4, 4)), np.reshape(r[col], (-1, 6))[:, :3]) for r in (one[0], ref))
+        np.testing.assert_allclose(got, want, atol=2e-6 * np.abs(want).max(), err_msg=col)
     flagged = stress_ids(str(stress))
     rows, _, _ = evaluate(built / "on", baseline="clean-target", stress=flagged, n_samples=5000, n_worst=0)
     assert [r["pair_id"] for r in rows if r["stress"]] == [one[0]["pair_id"]]
@@ -471,7 +487,7 @@ def test_test_full_manifest_builds_with_ground_truth_on_a_real_character(tmp_pat
     monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
     assert cli(["build", str(tmp_path / "m.toml"), "--out", str(tmp_path / "s"), "--quiet"]) == 0
     assert cli(["validate", str(tmp_path / "s")]) == 0
-    table = pq.read_table(only_shard(tmp_path / "s" / "test"), columns=["eval_surface", "eval_inside"])
+    table = read(only_shard(tmp_path / "s" / "test"), ["eval_surface", "eval_inside"])
     assert table.num_rows == 1 and len(table.column("eval_surface")[0]) == 50000 * 6
     rows, _, _ = evaluate(tmp_path / "s", baseline="clean-target", n_worst=0)
     # F: 1 up to slivers of outer surface (inner parts poking through the body) far smaller than

@@ -306,13 +306,18 @@ def test_glb_without_skin(tmp_path):
 
 
 def test_nan_and_negative_weights(tmp_path):
+    """Dropped and the row renormalized (``tests/test_weight_repair.py``); refused when strict."""
     for bad, word in ((np.nan, "NaN"), (-0.5, "negative")):
         g = Gltf()
         w = np.full((6, 4), 0.25, np.float32)
         w[3, 0] = bad
         g.doc["meshes"][0]["primitives"][0]["attributes"]["WEIGHTS_0"] = g.add(w, 5126, "VEC4")
         g.glb(tmp_path / "m.glb")
-        _fails(tmp_path / "m.glb", SkinError, word)
+        c = load_character(tmp_path / "m.glb")
+        assert c.weight_repairs == {"entries_dropped": 1, "rows_renormalized": 1, "rows_filled": 0}
+        assert np.allclose(c.skin_weights.sum(axis=1), 1.0)
+        with pytest.raises(SkinError, match=f"strict: 1 skin weights are NaN, inf or negative .*{word}"):
+            load_character(tmp_path / "m.glb", strict=True)
 
 
 def test_accessor_past_its_buffer_view(tmp_path):
@@ -332,9 +337,9 @@ def test_accessor_past_its_buffer_view(tmp_path):
 
 def test_required_extension_unsupported(tmp_path):
     g = Gltf()
-    g.doc["extensionsRequired"] = ["KHR_mesh_quantization", "KHR_draco_mesh_compression"]
+    g.doc["extensionsRequired"] = ["KHR_mesh_quantization", "EXT_mesh_gpu_instancing"]  # Draco: test_gltf_compressed
     g.glb(tmp_path / "m.glb")
-    _fails(tmp_path / "m.glb", UnsupportedAssetError, "KHR_draco_mesh_compression")
+    _fails(tmp_path / "m.glb", UnsupportedAssetError, "EXT_mesh_gpu_instancing")
     g.doc["extensionsRequired"] = ["KHR_mesh_quantization", "KHR_materials_emissive_strength"]
     g.glb(tmp_path / "ok.glb")
     assert load_character(tmp_path / "ok.glb").n_joints == 2
@@ -370,6 +375,31 @@ def test_node_cycle_two_parents_and_bad_child(tmp_path):
     g.doc["nodes"][1]["children"] = [99]
     g.glb(tmp_path / "d.glb")
     _fails(tmp_path / "d.glb", AssetFormatError, "99")
+
+
+def test_scene_roots_are_roots(tmp_path):
+    """glTF 2.0: a scene lists root nodes; listing a node that is another's child is malformed."""
+    from datagen.assets.clips import read_clip_file
+
+    g = Gltf()
+    g.doc["scenes"][0]["nodes"] = [0, 1, 2]  # the tip is the root's child
+    g.glb(tmp_path / "r.glb")
+    _fails(tmp_path / "r.glb", AssetFormatError, "scenes[0].nodes lists nodes[2] ('tip'), a child of nodes[1] ('root')")
+    with pytest.raises(AssetFormatError, match=r"scenes\[0\]\.nodes lists nodes\[2\]"):
+        read_clip_file(tmp_path / "r.glb")  # the clip reader checks its file the same way
+    g = Gltf()
+    g.doc["scenes"].append({"nodes": [2]})  # a scene other than the one read
+    g.glb(tmp_path / "s.glb")
+    _fails(tmp_path / "s.glb", AssetFormatError, "scenes[1].nodes lists nodes[2] ('tip'), a child of nodes[1]")
+    g = Gltf()
+    g.doc["nodes"][2].pop("name")
+    g.doc["scenes"][0]["nodes"] = [2, 0, 1]
+    g.glb(tmp_path / "u.glb")
+    _fails(tmp_path / "u.glb", AssetFormatError, "scenes[0].nodes lists nodes[2], a child of nodes[1] ('root')")
+    g = Gltf()  # roots only: fine
+    g.doc["scenes"].append({"nodes": [1]})
+    g.glb(tmp_path / "ok.glb")
+    assert load_character(tmp_path / "ok.glb").n_joints == 2
 
 
 def test_quantized_sparse_strip_rigid_and_second_weight_set(tmp_path):
@@ -436,7 +466,7 @@ def test_clean_weights_normalizes_merges_fills_and_truncates():
     with pytest.raises(SkinError, match="joint index 7"):
         clean_weights(np.array([[7]]), np.array([[1.0]]), v[:1], n_joints=4, path="x")
     with pytest.raises(SkinError, match="inf"):
-        clean_weights(np.array([[0]]), np.array([[np.inf]]), v[:1], n_joints=4, path="x")
+        clean_weights(np.array([[0]]), np.array([[np.inf]]), v[:1], n_joints=4, strict=True, path="x")
     with pytest.raises(SkinError, match="no vertex"):
         clean_weights(np.zeros((2, 1)), np.zeros((2, 1)), v[:2], n_joints=4, path="x")
 

@@ -79,3 +79,50 @@ def test_text_output_and_bad_files(capsys, tmp_path):
         assert main(["inspect", str(CHARACTERS / "SimpleSkin.gltf")]) == 0
         out = capsys.readouterr().out
         assert "10 vertices" in out and "2 joints" in out
+
+
+# --- the height of a humanoid as loaded ----------------------------------------------------------------
+def scaled_rig(path, height_m: float, seed: int = 3):
+    """A procedural humanoid GLB scaled (on its root joints' scale) to ``height_m`` tall."""
+    import numpy as np
+
+    from datagen.assets.loader import load_character
+    from datagen.assets.procedural import write_character
+    from test_vrm import read_glb, write_glb
+
+    src = path.with_name(f"unscaled-{path.name}")
+    write_character(src, seed)
+    c = load_character(src)
+    f = height_m / float(np.ptp(c.vertices[:, 1]))
+    doc, binchunk = read_glb(src)
+    for r in doc["scenes"][0]["nodes"]:
+        if "mesh" not in doc["nodes"][r]:
+            doc["nodes"][r]["scale"] = [f, f, f]
+    src.unlink()
+    return write_glb(path, doc, binchunk)
+
+
+def test_a_humanoid_28_m_tall_is_warned_about(capsys, tmp_path):
+    big, ok = scaled_rig(tmp_path / "giant.glb", 28.0), scaled_rig(tmp_path / "person.glb", 1.7)
+    d = run_json(capsys, big)
+    assert d["height_m"] == pytest.approx(28.0, rel=1e-6)
+    assert d["warnings"] == [f"{big}: humanoid 28 m tall as loaded, outside 0.5-2.6 m; check the file's units "
+                             "(unit metadata, armature scale)"]
+    assert main(["inspect", str(big)]) == 0
+    out = capsys.readouterr().out
+    assert f"  warning: {big}: humanoid 28 m tall" in out and "height: 28 m (humanoid, as loaded)" in out
+    d = run_json(capsys, ok)
+    assert d["height_m"] == pytest.approx(1.7, rel=1e-6) and d["warnings"] == []
+    # not a humanoid: no height, no warning, whatever its size
+    if (CHARACTERS / "RiggedSimple.glb").exists():
+        d = run_json(capsys, CHARACTERS / "RiggedSimple.glb")
+        assert d["height_m"] is None and d["warnings"] == []
+
+    # the plan warns about it too (stdout), naming the file and the height
+    m = tmp_path / "m.toml"
+    m.write_text(f'[dataset]\nname = "h"\nseed = 0\n[characters]\nglobs = ["{tmp_path}/*.glb"]\n'
+                 "[motions]\nprocedural = true\n")
+    assert main(["plan", str(m)]) == 0
+    out = capsys.readouterr().out
+    assert f"warning: character giant.glb ({big}) is a humanoid 28 m tall as loaded, outside 0.5-2.6 m" in out
+    assert "person.glb" not in out

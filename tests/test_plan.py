@@ -203,7 +203,7 @@ pairs_per_shard = 4
     listed = sorted((r["shard"], r["pair_id"]) for r in pq.read_table(tmp_path / "pairs.parquet").to_pylist())
     built = sorted((f.relative_to(tmp_path / "out").as_posix(), pid)
                    for f in (tmp_path / "out").glob("*/shard-*.parquet")
-                   for pid in pq.read_table(f, columns=["pair_id"]).column(0).to_pylist())
+                   for ids in pq.read_table(f, columns=["pair_id"]).column(0).to_pylist() for pid in ids)
     assert listed == built and len({s for s, _ in built}) > 1
 
 

@@ -13,11 +13,11 @@ torch = pytest.importorskip("torch", reason="the reader needs torch (the [torch]
 from torch.utils.data import DataLoader  # noqa: E402
 
 from datagen.reader import PairDataset, PairMapDataset, collate, discover_shards  # noqa: E402
-from datagen.shards import SchemaMeta, row_to_arrays, shard_name, write_index, write_shard  # noqa: E402
-from datagen.shards.validate import synthetic_record  # noqa: E402
+from datagen.shards import SchemaMeta, row_group_pairs, row_to_arrays, shard_name, write_index, write_shard  # noqa: E402
+from datagen.shards.validate import synthetic_record, synthetic_records  # noqa: E402
 
 N, A, C = 48, 12, 6
-TRAIN_ROWS = (7, 5, 6)  # row groups of 2 -> 4 + 3 + 3 = 10 units
+TRAIN_ROWS = (7, 5, 6)  # pairs per shard, in sources of 1, 2, 3, 1, ... targets; row groups of <= 2 pairs
 TEST_ROWS = 3
 
 
@@ -28,10 +28,14 @@ def _build(root: Path, point_dtype: str, index: bool = True) -> dict[str, list[s
     infos: dict[str, list] = {"train": [], "test": []}
     for split, sizes in (("train", TRAIN_ROWS), ("test", (TEST_ROWS,))):
         for s, rows in enumerate(sizes):
-            recs = [synthetic_record(f"{split}{s}_{i}|a:{i}|b:{i}|lbs", rng, N, A, C, n_joints=2 + (i % 4), split=split)
-                    for i in range(rows)]
+            recs, i, j = [], 0, 0
+            while i < rows:  # sources of 1, 2, 3, 1, ... targets
+                k = min(1 + j % 3, rows - i)
+                recs += synthetic_records([f"{split}{s}_{i + t}|a:{j}|b:{i + t}|lbs|{t}" for t in range(k)], rng,
+                                          N, A, C, n_joints=2 + (j % 4), split=split)
+                i, j = i + k, j + 1
             ids[split] += [r.pair_id for r in recs]
-            infos[split].append(write_shard(recs, root / split / shard_name(s), meta, row_group_rows=2))
+            infos[split].append(write_shard(recs, root / split / shard_name(s), meta, pairs_per_group=2))
     if index:
         write_index(root, infos)
     return ids
@@ -129,8 +133,9 @@ def test_decode_errors_name_the_shard_and_skip_counts(tmp_path):
         got = _ids(PairDataset(tmp_path, split="train", columns=["pair_id", "source_points"], on_error="skip"))
     msgs = [str(w.message) for w in record]
     assert sum("skipping undecodable row groups of" in m and "shard-00001" in m for m in msgs) == 1
-    assert any(m.startswith("skipped 2 rows of 1 shard(s) this epoch") for m in msgs)
-    assert len(got) == sum(TRAIN_ROWS) - 2 and set(got) < set(ids["train"])
+    lost = row_group_pairs(pq.ParquetFile(bad).metadata)[0]
+    assert any(m.startswith(f"skipped {lost} rows of 1 shard(s) this epoch") for m in msgs)
+    assert len(got) == sum(TRAIN_ROWS) - lost and set(got) < set(ids["train"])
     # in DataLoader workers the error reaches the trainer with its message
     with pytest.raises(Exception, match=r"shard-00001\.parquet row group 0"):
         _ids(PairDataset(tmp_path, split="train", columns=["source_points", "pair_id"]), workers=2)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import subprocess
@@ -19,19 +20,25 @@ from datagen.record import FIELDS as ALL_FIELDS
 from datagen.shards import (FLOAT16_FIELDS, SCHEMA_VERSION, SchemaMeta, arrow_schema, marker_valid, read_marker,
                             row_to_arrays, schema_metadata, shard_name, table_to_arrays, temp_files, write_failures,
                             write_index, write_marker, write_shard)
-from datagen.shards.validate import Problem, synthetic_record, validate_dir
+from datagen.shards.schema import duckdb_pairs_sql, field_per, pair_columns, row_group_pairs
+from datagen.shards.validate import Problem, synthetic_records, validate_dir
 
 N, A, C = 64, 16, 8
 META = SchemaMeta(N, A, C, "float32", "params-hash-123")
 
-# the columns of every shard (the optional evaluation ground truth is tested in test_eval.py)
+# the fields of every pair (the optional evaluation ground truth is tested in test_eval.py)
 FIELDS = {k: v for k, v in ALL_FIELDS.items() if not v.optional}
+STORED = {k: v for k, v in FIELDS.items() if v.per != "derived"}
 
 
 def records(count: int, seed: int = 0, split: str = "train", start: int = 0) -> list:
+    """``count`` pairs, numbered from ``start``: pairs j of source j // 3 (3 targets per source)."""
     rng = np.random.default_rng(seed)
-    return [synthetic_record(f"char{(start + i) // 3}|walk:{start + i}|run:{i}|lbs", rng, N, A, C,
-                             n_joints=3 + (start + i) % 5, split=split) for i in range(count)]
+    out = []
+    for g, js in itertools.groupby(range(start, start + count), key=lambda j: j // 3):
+        out += synthetic_records([f"char{g}|walk:{g}|run:{j}|lbs|{j}" for j in js], rng, N, A, C,
+                                 n_joints=3 + g % 5, split=split)
+    return out
 
 
 def build_dir(root: Path, meta: SchemaMeta = META, rows=(5, 4), test_rows: int = 3, failures: bool = True) -> dict:
@@ -39,7 +46,7 @@ def build_dir(root: Path, meta: SchemaMeta = META, rows=(5, 4), test_rows: int =
     by_split = {"train": [], "test": []}
     start = 0
     for i, r in enumerate(rows):
-        info = write_shard(records(r, seed=i, start=start), root / "train" / shard_name(i), meta, row_group_rows=2)
+        info = write_shard(records(r, seed=i, start=start), root / "train" / shard_name(i), meta, pairs_per_group=2)
         write_marker(info.path, info)
         by_split["train"].append(info)
         start += r
@@ -58,38 +65,48 @@ def build_dir(root: Path, meta: SchemaMeta = META, rows=(5, 4), test_rows: int =
 
 def test_schema_is_derived_from_fields():
     s = arrow_schema(N, A, C)
-    assert s.names == list(FIELDS)
-    for name, spec in FIELDS.items():
+    assert s.names == list(STORED) and "target_proj" not in s.names  # derived, not stored
+    for name, spec in STORED.items():
         f = s.field(name)
+        assert field_per(f) == spec.per, name
+        typ = f.type.value_type if spec.per == "pair" else f.type  # per pair: one list element per target
+        if spec.per == "pair":
+            assert pa.types.is_list(f.type), name
         if spec.kind == "array":
-            assert pa.types.is_fixed_size_list(f.type), name
+            assert pa.types.is_fixed_size_list(typ), name
             shape = json.loads(f.metadata[b"shape"])
             sym = {"n": N, "a": A, "c": C}
             assert shape == [sym.get(x, x) for x in spec.shape], name
-            assert f.type.list_size == int(np.prod(shape)), name
+            assert typ.list_size == int(np.prod(shape)), name
             assert f.metadata[b"dtype"].decode() == spec.dtype
         elif spec.kind == "joint":
-            assert pa.types.is_list(f.type), name
+            assert pa.types.is_list(typ), name
             assert json.loads(f.metadata[b"shape"]) == [-1, *spec.shape[1:]], name
         elif spec.kind == "str":
-            assert f.type == pa.string()
+            assert typ == pa.string()
         else:
-            assert f.type == {"int32": pa.int32(), "float64": pa.float64()}[spec.dtype]
+            assert typ == {"int32": pa.int32(), "float64": pa.float64()}[spec.dtype]
     assert s.field("source_points").metadata[b"shape"] == b"[64, 6]"
     assert s.field("bone_rigid").metadata[b"shape"] == b"[-1, 4, 4]"
+    assert pair_columns(s) == [n for n, v in STORED.items() if v.per == "pair"]
+
+
+def _leaf(typ: pa.DataType) -> pa.DataType:
+    while pa.types.is_list(typ) or pa.types.is_fixed_size_list(typ):
+        typ = typ.value_type
+    return typ
 
 
 def test_float16_storage_only_for_point_fields():
     s16 = arrow_schema(N, A, C, "float16")
-    for name in FIELDS:
-        typ = s16.field(name).type
-        value = getattr(typ, "value_type", typ)
+    for name in STORED:
+        value = _leaf(s16.field(name).type)
         if name in FLOAT16_FIELDS:
             assert value == pa.float16(), name
         else:
             assert value != pa.float16(), name
-    assert s16.field("bone_rigid").type.value_type == pa.float32()
-    assert s16.field("to_asset").type.value_type == pa.float64()
+    assert _leaf(s16.field("bone_rigid").type) == pa.float32()
+    assert _leaf(s16.field("to_asset").type) == pa.float64()
     with pytest.raises(ValueError, match="point_dtype"):
         arrow_schema(N, A, C, "bfloat16")
     with pytest.raises(ValueError, match="n=0"):
@@ -119,15 +136,17 @@ def test_file_metadata(tmp_path):
 
 @pytest.mark.parametrize("point_dtype", ["float32", "float16"])
 def test_round_trip(tmp_path, point_dtype):
-    recs = records(7)
-    info = write_shard(recs, tmp_path / shard_name(0), SchemaMeta(N, A, C, point_dtype), row_group_rows=3)
+    recs = records(7)  # sources of 3, 3 and 1 targets
+    info = write_shard(recs, tmp_path / shard_name(0), SchemaMeta(N, A, C, point_dtype), pairs_per_group=4)
     assert info.rows == 7 and info.bytes == info.path.stat().st_size
     pf = pq.ParquetFile(info.path)
-    assert pf.metadata.num_row_groups == 3
+    assert pf.metadata.num_rows == 3  # one row per source
+    assert row_group_pairs(pf.metadata) == [3, 4]  # whole sources, at most 4 pairs (but one source)
     table = pq.read_table(info.path)
     cols = table_to_arrays(table)
     for i, rec in enumerate(recs):
         row = row_to_arrays(table, i)
+        assert list(row) == list(FIELDS)
         for name, spec in FIELDS.items():
             want, got = getattr(rec, name), row[name]
             if spec.kind in ("str", "int", "float") or name == "bone_names":
@@ -136,12 +155,27 @@ def test_round_trip(tmp_path, point_dtype):
             assert got.shape == np.asarray(want).shape, name
             if point_dtype == "float16" and name in FLOAT16_FIELDS:
                 assert got.dtype == np.float16
-                np.testing.assert_allclose(got.astype(np.float32), want, atol=5e-4, rtol=0, err_msg=name)
+                tol = 5e-4 if name != "target_proj" else 2e-3  # derived from the float16 source_proj
+                np.testing.assert_allclose(got.astype(np.float32), want, atol=tol, rtol=0, err_msg=name)
             else:
                 assert got.dtype == np.asarray(want).dtype, name
-                np.testing.assert_array_equal(got, want, err_msg=name)
-        np.testing.assert_array_equal(cols["source_points"][i].astype(np.float32) if point_dtype == "float32"
-                                      else cols["source_points"][i], row["source_points"])
+                np.testing.assert_array_equal(got, want, err_msg=name)  # target_proj: the builder's bits
+        np.testing.assert_array_equal(cols["source_points"][i], row["source_points"])
+        np.testing.assert_array_equal(cols["target_proj"][i], row["target_proj"])
+
+
+def test_a_source_is_stored_once(tmp_path):
+    """Per-source fields differing between one source's records are refused; the records of a
+    source must be consecutive."""
+    recs = records(3)
+    recs[1].source_points = recs[1].source_points.copy()
+    write_shard(recs, tmp_path / shard_name(0), META)  # equal values in another array: fine
+    recs[1].source_points[0, 0] += 0.5
+    with pytest.raises(ValueError, match=r"pair 'char0\|walk:0\|run:1\|lbs\|1' field source_points: differs"):
+        write_shard(recs, tmp_path / shard_name(1), META)
+    recs = records(6)
+    with pytest.raises(ValueError, match="not consecutive"):
+        write_shard([*recs[:2], *recs[3:], recs[2]], tmp_path / shard_name(2), META)
 
 
 def test_shape_mismatch_names_pair_and_field(tmp_path):
@@ -158,24 +192,37 @@ def test_shape_mismatch_names_pair_and_field(tmp_path):
 
 
 def test_other_readers(tmp_path, monkeypatch):
-    info32 = write_shard(records(4), tmp_path / "f32" / shard_name(0), META)
-    info16 = write_shard(records(4), tmp_path / "f16" / shard_name(0), SchemaMeta(N, A, C, "float16"))
+    """datasets, polars and DuckDB open the shards (one row per source), and the card's one-liners
+    give one row per pair with the pairs' values."""
+    info32 = write_shard(records(5), tmp_path / "f32" / shard_name(0), META)
+    info16 = write_shard(records(5), tmp_path / "f16" / shard_name(0), SchemaMeta(N, A, C, "float16"))
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
     import datasets
     import duckdb
     import polars as pl
     for info in (info32, info16):
+        table = pq.read_table(info.path)
         ds = datasets.load_dataset("parquet", data_files=str(info.path), split="train", cache_dir=str(tmp_path / "hfc"))
-        assert ds.num_rows == 4
-        got = np.asarray(ds[2]["source_points"], dtype=np.float32).reshape(N, 6)
-        want = row_to_arrays(pq.read_table(info.path), 2)["source_points"].astype(np.float32)
+        assert ds.num_rows == 2
+        got = np.asarray(ds[1]["source_points"], dtype=np.float32).reshape(N, 6)
+        want = row_to_arrays(table, 3)["source_points"].astype(np.float32)  # pair 3 is source 1's first
         np.testing.assert_array_equal(got, want)
+        got = np.asarray(ds[1]["target_points"][1], dtype=np.float32).reshape(N, 6)
+        np.testing.assert_array_equal(got, row_to_arrays(table, 4)["target_points"].astype(np.float32))
         df = pl.read_parquet(info.path)
-        assert df.shape == (4, len(FIELDS))
-        assert df["pair_id"].to_list() == pq.read_table(info.path, columns=["pair_id"])["pair_id"].to_pylist()
-        [(rows, width)] = duckdb.sql(f"select count(*), max(len(source_points)) from '{info.path}'").fetchall()
-        assert (rows, width) == (4, N * 6)
+        assert df.shape == (2, len(STORED))
+        flat = df.explode(pair_columns(table.schema))
+        assert flat["pair_id"].to_list() == [r.pair_id for r in records(5)]
+        rows = duckdb.sql(duckdb_pairs_sql(str(info.path), table.schema)).fetchall()
+        names = duckdb.sql(duckdb_pairs_sql(str(info.path), table.schema)).columns
+        assert len(rows) == 5 and set(names) == set(STORED)
+        for i, r in enumerate(rows):
+            pair = dict(zip(names, r))
+            ref = row_to_arrays(table, i)
+            assert pair["pair_id"] == ref["pair_id"] and pair["source_frame"] == ref["source_frame"]
+            np.testing.assert_array_equal(np.asarray(pair["target_anchors"], np.float32),
+                                          ref["target_anchors"].reshape(-1).astype(np.float32))
 
 
 # --- determinism and atomicity ------------------------------------------------------------
@@ -318,22 +365,25 @@ def test_validate_passes_on_good_shards(tmp_path, point_dtype, capsys):
 
 
 def _rewrite_column(path: Path, name: str, row: int, fn) -> None:
-    """Replace ``name`` of ``row`` in shard ``path`` by ``fn(value)`` (a numpy array), keeping the schema."""
+    """Replace ``name`` of pair ``row`` in shard ``path`` by ``fn(value)`` (a numpy array), keeping
+    the schema (a per-source column: the value of the pair's source, so all its pairs)."""
     table = pq.read_table(path)
     field = table.schema.field(name)
+    counts = [len(v) for v in table.column("pair_id").to_pylist()]
+    src = int(np.searchsorted(np.cumsum(counts), row, side="right"))
     values = table.column(name).to_pylist()
-    orig = np.asarray(values[row])
-    values[row] = fn(orig.astype(np.float64)).astype(orig.dtype).tolist()
+    holder, key = (values, src) if field_per(field) == "source" else (values[src], row - sum(counts[:src]))
+    orig = np.asarray(holder[key])
+    holder[key] = fn(orig.astype(np.float64)).astype(orig.dtype).tolist()
     col = pa.array(values, field.type)
     table = table.set_column(table.schema.get_field_index(name), field, col)
-    pq.write_table(table, path, row_group_size=2)
+    pq.write_table(table, path, row_group_size=1)
 
 
 CORRUPTIONS = [
     ("source_points", 3, lambda v: np.where(np.arange(v.size) == 7, np.nan, v), "finite"),
     ("source_points", 1, lambda v: v * 1.01, "unit_normals"),
     ("bone_rigid", 2, lambda v: v * np.where(np.arange(v.size) == 0, 1.2, 1.0), "rigid"),
-    ("target_proj", 0, lambda v: v + 0.01, "target_proj"),
     ("target_bones", 4, lambda v: v - 0.01, "target_bones"),
     ("anchor_idx", 1, lambda v: np.where(np.arange(v.size) == 1, v[0], v), "anchor_idx"),
     ("anchor_idx", 2, lambda v: np.where(np.arange(v.size) == 1, N, v), "anchor_idx"),

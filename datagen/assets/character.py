@@ -57,7 +57,9 @@ class Character:
       Hex digest of that file's bytes.
     report : dict
       Load report: counters for every hygiene fix (normalized rows, rows off by more than 1 %,
-      zero rows filled from the nearest weighted vertex, ...), naming convention detected.
+      zero rows filled from the nearest weighted vertex, NaN / inf / negative weights dropped,
+      ...: ``weights_*``, ``assets/weights.py``), naming convention detected. ``weight_repairs``
+      gives the skin repairs in three numbers.
     """
 
     name: str
@@ -83,6 +85,17 @@ class Character:
     @property
     def n_joints(self) -> int:
         return len(self.joint_names)
+
+    @property
+    def weight_repairs(self) -> dict[str, int]:
+        """The skin repairs of the load (from ``report``, 0 where a reader reported none):
+        ``entries_dropped`` (NaN, inf or negative weights set to 0), ``rows_renormalized`` (rows
+        that lost one and were normalized from what was left), ``rows_filled`` (rows with no
+        weight left, or none in the file, that took their nearest weighted vertex's row)."""
+        r = self.report
+        return {"entries_dropped": int(r.get("weights_entries_dropped", 0)),
+                "rows_renormalized": int(r.get("weights_rows_renormalized", 0)),
+                "rows_filled": int(r.get("weights_rows_zero_filled", 0))}
 
     def joint_index(self, name: str) -> int:
         """Index of joint ``name``; ``KeyError`` naming the character otherwise."""

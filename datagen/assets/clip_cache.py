@@ -41,7 +41,7 @@ from .motion import Motion
 KIND = "clips"
 BVH_DECODER_MODULES = ("datagen.assets.bvh", "datagen.assets.clip_cache")
 CLIP_DECODER_MODULES = ("datagen.assets.clips", "datagen.assets.clip_cache", "datagen.assets.gltf",
-                        "datagen.assets.fbx", "datagen.assets.ufbx_scene", "datagen.assets.readers",
+                        "datagen.assets.vrm", "datagen.assets.fbx", "datagen.assets.ufbx_scene", "datagen.assets.readers",
                         "datagen.geometry.transforms")
 _BVH_SPEC = {"meta": ("u", (None,)), "parents": ("i", (None,)), "offsets": ("f", (None, 3)),
              "rotations": ("f", (None, None, 4)), "moved": ("i", (None,)),

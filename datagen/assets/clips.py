@@ -30,6 +30,12 @@ and counted in ``ClipInfo.ignored``. Joints are the skins' joint nodes (a file w
 the animated nodes and the mesh-less nodes below them); their world transforms are the scene
 graph's, every ancestor included.
 
+VRM (``vrm.py``): a .vrma file's joints are the nodes of its ``VRMC_vrm_animation`` humanoid map,
+a .vrm file's its skins' joints; a joint that the file's humanoid map names is named by its VRM
+1.0 bone (``hips``, ``leftUpperArm``, ...: the map travels with the names, through the clip
+cache and into ``clip_motion``, and ``retarget.motion_declared`` reads it back), and a VRM 0.x
+file's transforms are turned to face +Z, as the character reader turns the avatar.
+
 FBX: ufbx evaluates the take (``evaluate_scene``: layers, inherit modes, pivots, the character
 reader's unit and axis conversion, meters and +Y up) in the child process wrapper of the
 character reader (``fbx._extract_in_child``; ``python -m datagen.assets.clips IN OUT REQUEST``).
@@ -68,7 +74,7 @@ from .motion import Motion, Pose
 # the readers (and the helpers they share) are imported where they are used: the FBX child
 # process needs neither the glTF reader nor the weights module (scipy), only this module and ufbx
 
-CLIP_EXTENSIONS = (".glb", ".gltf", ".fbx")
+CLIP_EXTENSIONS = (".glb", ".gltf", ".fbx", ".vrm", ".vrma")
 _TRS = {"translation": 3, "rotation": 4, "scale": 3}
 _INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")
 _INTEGER = re.compile(r"[0-9]+")
@@ -150,7 +156,7 @@ class ClipFile:
     source, sha256 : str
       The file and the hex digest of its bytes (``Character.sha256`` of the same file).
     format : str
-      "glb", "gltf" or "fbx".
+      "glb", "gltf", "vrm", "vrma" or "fbx".
     clips : list[ClipInfo]
     node_ids : (k,) int64
       glTF node index / FBX element id of each joint (as ``Character.joint_nodes``).
@@ -209,7 +215,7 @@ def split_clip_ref(ref: str) -> tuple[str, str | None]:
 
 
 def is_clip_file(path: str) -> bool:
-    """True for the extensions that hold clips besides BVH (.glb, .gltf, .fbx)."""
+    """True for the extensions that hold clips besides BVH (.glb, .gltf, .fbx, .vrm, .vrma)."""
     return Path(path).suffix.lower() in CLIP_EXTENSIONS
 
 
@@ -273,13 +279,13 @@ def _infos(names, starts, ends, key_times, joints, ignored, source: str) -> list
 
 # --- public entry points ---------------------------------------------------------------------------
 def read_clip_file(path: str | os.PathLike) -> ClipFile:
-    """The clips of a .glb / .gltf / .fbx file and its skeleton (no sampling)."""
+    """The clips of a .glb / .gltf / .vrm / .vrma / .fbx file and its skeleton (no sampling)."""
     return _read(os.fspath(path), None)[0]
 
 
 def sample_clip(path: str | os.PathLike, selector: str | None = None, frames=None, times=None,
                 fps: float | None = None) -> ClipSamples:
-    """Evaluate clip ``selector`` (``find_clip``) of a .glb / .gltf / .fbx file.
+    """Evaluate clip ``selector`` (``find_clip``) of a .glb / .gltf / .vrm / .vrma / .fbx file.
 
     frames : (m,) int frames at ``fps`` (default the clip's rate), or times : (m,) float clip
     seconds (exactly one of the two). Returns ``ClipSamples`` with world (m, k, 4, 4).
@@ -320,7 +326,7 @@ def decode_frames(n_frames: int, n_joints: int, frames) -> np.ndarray:
 
 
 def list_clips(path: str | os.PathLike, fps: float | None = None) -> list[tuple[str, int]]:
-    """(ident, frames at ``fps``) of each clip of a .glb / .gltf / .fbx file that moves a node
+    """(ident, frames at ``fps``) of each clip of a .glb / .gltf / .vrm / .vrma / .fbx file that moves a node
     (``ClipInfo.keys``), in file order, from the clip cache (decoded and stored on a miss).
     Raises what ``read_clip_file`` raises for a bad file, and ``ClipInfo.n_frames``'s
     ``MotionError`` for a clip past ``MAX_CLIP_FRAMES``."""
@@ -333,7 +339,7 @@ def _read(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples | None
     ext = Path(path).suffix.lower()
     if ext == ".fbx":
         return _read_fbx(path, request)
-    if ext in (".glb", ".gltf"):
+    if ext in (".glb", ".gltf", ".vrm", ".vrma"):
         try:
             return _read_gltf(path, request)
         except (TypeError, KeyError, AttributeError, IndexError, ValueError) as e:
@@ -368,25 +374,40 @@ def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples |
     from .readers import joint_at_or_above
 
     sha, binary, doc, bufs, nodes, parent, order, local = open_gltf(path)
+    ext = Path(path).suffix.lower()
+    vrm_spec, bones, fmt = None, {}, "glb" if binary else "gltf"
+    if ext in (".vrm", ".vrma"):
+        from .vrm import file_bones
+
+        vrm_spec, bones = file_bones(doc, path)  # {bone: node}
+        fmt = ext[1:]
     anims = doc.get("animations", [])
     if not isinstance(anims, list):
         raise AssetFormatError(path, "'animations' is not a list")
     decoded = [_gltf_animation(doc, bufs, ai, a, len(nodes), path) for ai, a in enumerate(anims)]
 
-    jset = _gltf_joint_nodes(doc, nodes, parent, order, decoded, path)
+    if ext == ".vrma":  # the humanoid's nodes (expression and look-at nodes are no joints)
+        if not bones:
+            raise MotionError(path, "no skeleton: the VRMA's humanoid.humanBones names no bone")
+        jset = set(bones.values())
+    else:
+        jset = _gltf_joint_nodes(doc, nodes, parent, order, decoded, path)
     jnodes = [i for i in order if i in jset]
     jindex = {nd: j for j, nd in enumerate(jnodes)}
     parents = np.array([jindex.get(joint_at_or_above(parent[nd], parent, jindex)[0], -1) for nd in jnodes],
                        dtype=np.int32)
+    turn = _vrm_turn(ext, vrm_spec)
     rest_all = _world(local, parent, order, {}, jnodes, None)  # (1, k, 4, 4)
+    if turn is not None:
+        rest_all = turn @ rest_all
     names = [a.get("name") if isinstance(a.get("name"), str) else "" for a in anims]
     trs = [chans for chans, _ in decoded]  # each animation's translation / rotation / scale channels
     infos = _infos(names, [min((c.times[0] for c in ch), default=0.0) for ch in trs],
                    [max((c.times[-1] for c in ch), default=0.0) for ch in trs],
                    [np.concatenate([c.times for c in ch]) if ch else np.zeros(0) for ch in trs],
                    [len({c.node for c in ch}) for ch in trs], [ign for _, ign in decoded], path)
-    file = ClipFile(source=path, sha256=sha, format="glb" if binary else "gltf", clips=infos,
-                    node_ids=np.asarray(jnodes, dtype=np.int64), joint_names=_joint_names(nodes, jnodes),
+    file = ClipFile(source=path, sha256=sha, format=fmt, clips=infos, node_ids=np.asarray(jnodes, dtype=np.int64),
+                    joint_names=_vrm_names(_joint_names(nodes, jnodes), jnodes, bones, vrm_spec),
                     parents=parents, rest=rest_all[0])
     if request is None:
         return file, None
@@ -395,9 +416,34 @@ def _read_gltf(path: str, request: dict | None) -> tuple[ClipFile, ClipSamples |
     channels = {(c.node, c.path): c for c in trs[info.index]}
     world = _world(local, parent, order, {i: _node_trs(nodes[i], local[i]) for i, _ in channels},
                    jnodes, (channels, times))
+    if turn is not None:
+        world = turn @ world
     if not np.all(np.isfinite(world)):
         raise MotionError(path, f"clip {info.ident!r} evaluates to NaN or inf joint transforms")
     return file, ClipSamples(file, info, fps, times, world)
+
+
+def _vrm_turn(ext: str, spec: str | None) -> np.ndarray | None:
+    """The turn a .vrm file's transforms get (a VRM 0.x avatar is read facing +Z, as the character
+    reader turns it: ``vrm.TURN_0X``), None for every other file (.vrma clips face +Z)."""
+    if ext == ".vrm" and spec == "0.x":
+        from .vrm import TURN_0X
+
+        return TURN_0X
+    return None
+
+
+def _vrm_names(names: list[str], jnodes: list[int], bones: dict[str, int], spec: str | None) -> list[str]:
+    """Joint names of a .vrm / .vrma clip file: a humanoid bone's joint is named by its VRM 1.0
+    bone (``vrm.bone_1_0``: the file's humanoid map travels with the names, through the clip cache
+    and into ``clip_motion``); another joint whose name is a bone name gets ``#<node>``."""
+    if not bones:
+        return names
+    from .vrm import bone_1_0
+
+    by_node = {node: bone_1_0(bone, spec) for bone, node in bones.items()}
+    taken = set(by_node.values())
+    return [by_node.get(nd, f"#{nd}" if n in taken else n) for n, nd in zip(names, jnodes)]
 
 
 def _gltf_animation(doc, bufs, ai: int, anim, n_nodes: int, path: str) -> tuple[list[_Channel], Counter]:

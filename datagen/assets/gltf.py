@@ -26,6 +26,13 @@ the skinned ones, bound with weight 1 to that joint and placed where the joint's
 Untrusted input: buffers resolve only to data URIs, the GLB BIN chunk or files inside the
 asset's folder; every accessor's offset, stride and count is checked against its buffer view and
 buffer before anything is allocated.
+
+Compressed geometry (``gltf_codecs.py``): an ``EXT_meshopt_compression`` bufferView is decoded
+(once) where its bytes are read, so every accessor, sparse or animation sampler reads it as a
+plain view (its fallback buffer is never read); a ``KHR_draco_mesh_compression`` primitive is
+decoded with DracoPy, its accessors checked against the decoded counts; ``KHR_mesh_quantization``
+POSITION (byte / short, normalized or not) is dequantized by the node transform or the inverse
+bind matrices, as the file's own transforms do.
 """
 
 from __future__ import annotations
@@ -42,15 +49,21 @@ import numpy as np
 
 from ..errors import AssetFormatError, SkinError, UnsafeAssetError, UnsupportedAssetError
 from ..geometry.transforms import matrix_to_trs, trs_to_matrix
+from . import gltf_codecs
 from .character import Character
 from .readers import bind_vs_rest, fill_unbound_binds, joint_at_or_above, read_asset
 from .skeleton_maps import detect_convention
 from .weights import clean_weights
 
-# Extensions that leave geometry decoding unchanged (or that we decode: mesh quantization).
-SUPPORTED_REQUIRED = ("KHR_mesh_quantization", "KHR_texture_transform", "KHR_texture_basisu",
-                      "KHR_lights_punctual", "EXT_texture_webp", "EXT_texture_avif")
-SUPPORTED_REQUIRED_PREFIXES = ("KHR_materials_",)
+# Extensions that leave geometry decoding unchanged (or that we decode: mesh quantization, Draco
+# and meshopt compression, ``gltf_codecs.py``).
+SUPPORTED_REQUIRED = ("KHR_mesh_quantization", "KHR_draco_mesh_compression", "EXT_meshopt_compression",
+                      "KHR_texture_transform", "KHR_texture_basisu",
+                      "KHR_lights_punctual", "EXT_texture_webp", "EXT_texture_avif",
+                      "VRM")  # VRM 0.x: humanoid map, meta, materials (``vrm.py`` reads the map)
+# VRMC_*: VRM 1.0 (VRMC_vrm, VRMC_vrm_animation, spring bones, MToon, node constraints): none
+# changes how meshes, skins or animations decode
+SUPPORTED_REQUIRED_PREFIXES = ("KHR_materials_", "VRMC_")
 # An accessor with no bufferView (zeros, maybe sparse) may describe at most this many bytes
 # (it costs nothing in the file, so its count is checked against this instead).
 MAX_IMPLICIT_ACCESSOR_BYTES = 256 << 20
@@ -130,6 +143,7 @@ class _Buffers:
         self.doc, self.bin, self.path = doc, binchunk, path
         self.folder = Path(path).resolve().parent
         self.cache: dict[int, bytes] = {}
+        self.views: dict[int, memoryview] = {}  # decoded EXT_meshopt_compression bufferViews
 
     def __getitem__(self, i: int) -> bytes:
         if i not in self.cache:
@@ -180,8 +194,13 @@ class _Buffers:
 def _view_bytes(doc: dict, bufs: _Buffers, vi, path: str, what: str) -> tuple[bytes, int, int, int | None]:
     """(buffer bytes, view start offset, view length, byteStride or None), all checked."""
     view = _get(doc, "bufferViews", vi, path, what)
-    data = bufs[view.get("buffer")]
-    off, length = view.get("byteOffset", 0), view.get("byteLength")
+    meshopt = (view.get("extensions") or {}).get("EXT_meshopt_compression")
+    if meshopt is None:
+        data = bufs[view.get("buffer")]
+        off, length = view.get("byteOffset", 0), view.get("byteLength")
+    else:  # the view's own buffer is a fallback (placeholder): never read
+        data = _meshopt_view(doc, bufs, vi, view, meshopt, path, what)
+        off, length = 0, len(data)
     stride = view.get("byteStride")
     if not isinstance(off, int) or not isinstance(length, int) or off < 0 or length < 0 or off + length > len(data):
         raise AssetFormatError(path, f"bufferViews[{vi}] spans bytes [{off!r}, +{length!r}) of a "
@@ -189,6 +208,37 @@ def _view_bytes(doc: dict, bufs: _Buffers, vi, path: str, what: str) -> tuple[by
     if stride is not None and (not isinstance(stride, int) or not 4 <= stride <= 252):
         raise AssetFormatError(path, f"bufferViews[{vi}].byteStride is {stride!r}; expected 4..252")
     return data, off, length, stride
+
+
+def _meshopt_view(doc: dict, bufs: _Buffers, vi, view: dict, ext, path: str, what: str) -> memoryview:
+    """The plain bytes (``count * byteStride``, read-only) of an ``EXT_meshopt_compression``
+    bufferView, decoded once per file. Checked first: the compressed range lies inside its buffer, the view's
+    byteLength is count * byteStride and a view byteStride equals the extension's (spec); the
+    decoder checks the rest before it allocates (``gltf_codecs.check_meshopt``)."""
+    if vi in bufs.views:
+        return bufs.views[vi]
+    where = f"{what}: bufferViews[{vi}].extensions.EXT_meshopt_compression"
+    if not isinstance(ext, dict):
+        raise AssetFormatError(path, f"{where} is a {type(ext).__name__}; expected an object")
+    src = bufs[ext.get("buffer")]
+    off, length = ext.get("byteOffset", 0), ext.get("byteLength")
+    if not isinstance(off, int) or not isinstance(length, int) or off < 0 or length < 0 or off + length > len(src):
+        raise AssetFormatError(path, f"{where} spans bytes [{off!r}, +{length!r}) of a {len(src)}-byte buffer; "
+                                     "expected it inside the buffer")
+    count, stride = ext.get("count"), ext.get("byteStride")
+    if isinstance(count, int) and isinstance(stride, int) and view.get("byteLength") != count * stride:
+        raise AssetFormatError(path, f"{where}: count {count} x byteStride {stride} = {count * stride} bytes, but "
+                                     f"bufferViews[{vi}].byteLength is {view.get('byteLength')!r}; expected them equal")
+    if view.get("byteStride") is not None and view.get("byteStride") != stride:
+        raise AssetFormatError(path, f"{where}: byteStride is {stride!r}, bufferViews[{vi}].byteStride "
+                                     f"{view.get('byteStride')!r}; expected them equal")
+    try:
+        data = gltf_codecs.decode_meshopt(memoryview(src)[off:off + length], count, stride, ext.get("mode"),
+                                          ext.get("filter", "NONE"))
+    except gltf_codecs.CodecError as e:
+        raise AssetFormatError(path, f"{where} does not decode: {e}") from None
+    bufs.views[vi] = data
+    return data
 
 
 def _strided(data: bytes, start: int, count: int, ncomp: int, dtype, stride: int | None,
@@ -346,6 +396,23 @@ def scene_graph(doc: dict, path: str) -> tuple[np.ndarray, list[int]]:
     return parent, order
 
 
+def check_scene_roots(doc: dict, parent: np.ndarray, path: str) -> None:
+    """Every scene's ``nodes`` are roots (glTF 2.0, 5.27: "the root nodes of the scene"): a listed
+    node that is another node's child is an ``AssetFormatError`` naming the scene, the node and
+    its parent. parent : (N,) int64 of ``scene_graph``. Entries that are no node index are left to
+    the reader of the scene (its message names them)."""
+    scenes = doc.get("scenes", [])
+    if not isinstance(scenes, list):
+        raise AssetFormatError(path, f"'scenes' is a {type(scenes).__name__}; expected a list")
+    nodes = doc.get("nodes", [])
+    for si, sc in enumerate(scenes):
+        roots = sc.get("nodes", []) if isinstance(sc, dict) else []
+        for r in roots if isinstance(roots, list) else []:
+            if isinstance(r, int) and not isinstance(r, bool) and 0 <= r < len(parent) and parent[r] >= 0:
+                raise AssetFormatError(path, f"scenes[{si}].nodes lists {_node(nodes, r)}, a child of "
+                                             f"{_node(nodes, int(parent[r]))}; a scene lists root nodes only")
+
+
 def _node(nodes: list, i: int) -> str:
     """``nodes[i]`` with its name, for messages."""
     name = nodes[i].get("name")
@@ -384,14 +451,17 @@ def triangles(prim: dict, indices: np.ndarray | None, n_vertices: int, path: str
     return tri[keep]
 
 
-def _influences(doc, bufs, prim: dict, n: int, path: str, what: str) -> tuple[np.ndarray, np.ndarray]:
-    """All JOINTS_k / WEIGHTS_k sets -> (n, 4 * sets) int64 skin-local joints, float64 weights."""
+def _influences(doc, bufs, prim: dict, n: int, path: str, what: str,
+                decoded: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """All JOINTS_k / WEIGHTS_k sets -> (n, 4 * sets) int64 skin-local joints, float64 weights.
+
+    ``decoded``: the primitive's Draco-decoded attributes (``_draco_primitive``), if any."""
     attrs = prim.get("attributes", {})
     js, ws = [], []
     k = 0
     while f"JOINTS_{k}" in attrs and f"WEIGHTS_{k}" in attrs:
-        j = read_accessor(doc, bufs, attrs[f"JOINTS_{k}"], path, f"{what} JOINTS_{k}")
-        w = read_accessor(doc, bufs, attrs[f"WEIGHTS_{k}"], path, f"{what} WEIGHTS_{k}")
+        j = _attribute(doc, bufs, attrs, f"JOINTS_{k}", decoded, path, what)
+        w = _attribute(doc, bufs, attrs, f"WEIGHTS_{k}", decoded, path, what)
         if len(j) != n or len(w) != n or j.shape[1] != 4 or w.shape[1] != 4:
             raise AssetFormatError(path, f"{what} JOINTS_{k}/WEIGHTS_{k} have shapes {j.shape}/{w.shape}; "
                                          f"expected ({n}, 4) each")
@@ -403,6 +473,77 @@ def _influences(doc, bufs, prim: dict, n: int, path: str, what: str) -> tuple[np
     if not js:
         return np.zeros((n, 0), np.int64), np.zeros((n, 0))
     return np.concatenate(js, axis=1), np.concatenate(ws, axis=1)
+
+
+def _attribute(doc, bufs, attrs: dict, name: str, decoded: dict | None, path: str, what: str) -> np.ndarray:
+    """Attribute ``name`` of a primitive as ``read_accessor`` gives it, from its Draco-decoded
+    values when ``decoded`` has them (``_draco_primitive``), else from its accessor."""
+    if decoded is not None and name in decoded["attributes"]:
+        return decoded["attributes"][name]
+    return read_accessor(doc, bufs, attrs[name], path, f"{what} {name}")
+
+
+def _check_position_type(doc: dict, ai, path: str, what: str) -> None:
+    """POSITION is float, or (KHR_mesh_quantization declared) byte / short, normalized or not: the
+    node transform (skinned meshes: the inverse bind matrices) dequantizes it."""
+    ctype = _get(doc, "accessors", ai, path, f"{what} POSITION").get("componentType")
+    declared = "KHR_mesh_quantization" in (doc.get("extensionsUsed") or []) + (doc.get("extensionsRequired") or [])
+    if ctype == 5126 or (declared and ctype in (5120, 5121, 5122, 5123)):
+        return
+    raise AssetFormatError(path, f"accessors[{ai}] ({what} POSITION) has componentType {ctype!r}; expected 5126 "
+                                 "(float), or 5120-5123 (byte, short) with KHR_mesh_quantization in extensionsUsed"
+                                 + ("" if declared else " (it is not)"))
+
+
+def _draco_primitive(doc, bufs, prim: dict, path: str, what: str) -> dict | None:
+    """A primitive's ``KHR_draco_mesh_compression`` data decoded, or None without the extension.
+
+    -> {"indices": (3 f,) int64 or None (points), "attributes": {name: array as read_accessor
+    gives it}}; the extension's ``attributes`` map glTF names to Draco unique ids, the
+    primitive's accessors give count, type, componentType and normalized (checked against the
+    decoded data before it is used). A decoder error is an ``AssetFormatError`` naming the
+    primitive; DracoPy missing is an ``UnsupportedAssetError``.
+    """
+    ext = (prim.get("extensions") or {}).get("KHR_draco_mesh_compression")
+    if ext is None:
+        return None
+    where = f"{what} KHR_draco_mesh_compression"
+    if not isinstance(ext, dict) or not isinstance(ext.get("attributes"), dict):
+        raise AssetFormatError(path, f"{where} is {ext!r}; expected an object with bufferView and attributes")
+    data, off, length, _ = _view_bytes(doc, bufs, ext.get("bufferView"), path, where)
+    attrs = prim.get("attributes", {})
+    mode = prim.get("mode", 4)
+    if mode not in (0, 4):
+        raise AssetFormatError(path, f"{where}: the primitive has mode {mode!r}; Draco stores 4 (triangles) "
+                                     "or 0 (points)")
+    wanted = {}
+    for name, uid in ext["attributes"].items():
+        if name not in attrs:
+            raise AssetFormatError(path, f"{where} maps {name!r}, which the primitive's attributes lack")
+        if not isinstance(uid, int) or isinstance(uid, bool) or uid < 0:
+            raise AssetFormatError(path, f"{where}.attributes[{name!r}] is {uid!r}; expected a Draco unique id >= 0")
+        acc = _get(doc, "accessors", attrs[name], path, f"{where} {name}")
+        ctype, atype, count = acc.get("componentType"), acc.get("type"), acc.get("count")
+        if ctype not in _COMPONENT or atype not in _NCOMP or not isinstance(count, int) or count < 0:
+            raise AssetFormatError(path, f"accessors[{attrs[name]}] ({where} {name}) has componentType {ctype!r}, "
+                                         f"type {atype!r}, count {count!r}; expected one of {sorted(_COMPONENT)}, "
+                                         f"{sorted(_NCOMP)} and an integer >= 0")
+        norm = _NORM[ctype] if acc.get("normalized") and ctype in _NORM else None
+        wanted[name] = gltf_codecs.DracoAttribute(uid, count, _NCOMP[atype], np.dtype(_COMPONENT[ctype]), norm)
+    index_count = None
+    if "indices" in prim:
+        index_count = _get(doc, "accessors", prim["indices"], path, f"{what} indices").get("count")
+        if not isinstance(index_count, int) or index_count < 0:
+            raise AssetFormatError(path, f"accessors[{prim['indices']}] ({what} indices).count is {index_count!r}; "
+                                         "expected an integer >= 0")
+    try:
+        indices, values = gltf_codecs.decode_draco(memoryview(data)[off:off + length], wanted, index_count,
+                                                   triangles=mode == 4)
+    except gltf_codecs.MissingCodecError as e:
+        raise UnsupportedAssetError(path, f"{where}: {e}") from None
+    except gltf_codecs.CodecError as e:
+        raise AssetFormatError(path, f"{where} does not decode: {e}") from None
+    return {"indices": indices, "attributes": values}
 
 
 # --- the reader ----------------------------------------------------------------------------------------
@@ -440,6 +581,7 @@ def open_gltf(path: str) -> OpenedGltf:
     check_extensions(doc, path)
     nodes = doc.get("nodes", [])
     parent, order = scene_graph(doc, path)
+    check_scene_roots(doc, parent, path)
     locals_ = np.stack([node_local(nd, i, path) for i, nd in enumerate(nodes)]) if nodes else np.zeros((0, 4, 4))
     return OpenedGltf(sha, data[:4] == b"glTF", doc, _Buffers(doc, binchunk, path), nodes, parent, order, locals_)
 
@@ -537,11 +679,16 @@ def _load_gltf(path: str, strict: bool, scene: int | None) -> Character:
             attrs = prim.get("attributes", {})
             if "POSITION" not in attrs:
                 raise AssetFormatError(path, f"{what} has no POSITION")
-            pos = read_accessor(doc, bufs, attrs["POSITION"], path, f"{what} POSITION")
+            _check_position_type(doc, attrs["POSITION"], path, what)
+            draco = _draco_primitive(doc, bufs, prim, path, what)  # None, or its decoded attributes
+            pos = _attribute(doc, bufs, attrs, "POSITION", draco, path, what)
             if pos.shape[1] != 3:
                 raise AssetFormatError(path, f"{what} POSITION has {pos.shape[1]} components; expected 3")
             n = len(pos)
-            ind = read_accessor(doc, bufs, prim["indices"], path, f"{what} indices") if "indices" in prim else None
+            if draco is not None:
+                ind = draco["indices"]
+            else:
+                ind = read_accessor(doc, bufs, prim["indices"], path, f"{what} indices") if "indices" in prim else None
             tri = triangles(prim, ind, n, path, what)
             if tri is None:
                 counters["skipped_primitives"] += 1
@@ -550,7 +697,7 @@ def _load_gltf(path: str, strict: bool, scene: int | None) -> Character:
             verts.append(pos @ xform[:3, :3].T + xform[:3, 3])  # (n, 3) world at bind
             faces.append(tri + nv)
             if rigid_joint is None:
-                j, w = _influences(doc, bufs, prim, n, path, what)
+                j, w = _influences(doc, bufs, prim, n, path, what, draco)
                 live = w > 0
                 if (live & (j >= len(lut))).any():
                     bad = int(j[live & (j >= len(lut))].max())

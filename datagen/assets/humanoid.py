@@ -1,6 +1,6 @@
 """Humanoid joints from a skeleton's tree and rest geometry, without joint names.
 
-``find_humanoid(parents, positions, up, active)`` labels joints with the canonical vocabulary
+``find_humanoid(parents, positions, up, active, skin)`` labels joints with the canonical vocabulary
 of ``skeleton_maps`` (``hips``, ``chest``, ``l_forearm``, ``r_index2`` ...) from the shape of
 the skeleton alone, or says why the skeleton is not an upright humanoid:
 
@@ -19,19 +19,33 @@ the skeleton alone, or says why the skeleton is not an upright humanoid:
    that splits it into two straight, equally long bones (each twist joint inside a bone keeps
    it straight; a clavicle or a pelvis bone bends it or unbalances it). The joint before the
    upper arm is the clavicle, the one before the thigh the ``hip`` (CMU ``LHipJoint``), the
-   joints after the ankle the toe and the toe end.
+   joints after the ankle the toe and the toe end. In an arm chain without finger chains (whose
+   end may be a hand, or an elbow), the upper arm is a joint at least as far from the spine as
+   the thighs are (``SHOULDER_OUT``; a clavicle starts nearer), and a chain whose joints from
+   there on cannot make two bones ends at the elbow (a rig without a hand joint: upper arm and
+   forearm placed, the hand not); a leg chain without an ankle ends at the knee.
 5. **Fingers**: each chain leaving the hand; the thumb is the one that leaves at the widest
-   angle from the forearm, the others are index, middle, ring, pinky from the thumb's side.
+   angle from the forearm, the others are index, middle, ring, pinky from the thumb's side (as
+   many as there are: a three-finger gripper is thumb, index, middle). A hand with one chain or
+   none places no finger; each side on its own.
 6. **Left and right** from the facing: forward is the side the toes point to (the eyes and the
-   knees' bend vote too, for feet without toes), left is ``up x forward``.
+   knees' bend vote too, for feet without toes; when those say nothing, the feet's skin, which
+   reaches forward of the ankles, ``skin``), left is ``up x forward``.
 
 Everything is relative to the skeleton's height, so units do not matter. Leaves of joints that
 deform nothing can be left out with ``active`` (a character's unweighted end joints such as
 Mixamo's ``HeadTop_End``).
 
+Partial humanoids are mapped as far as they go: no neck, one or two spine joints, an extra root
+above the hips, arms of two joints, fingers on one side only. What is not placed is listed in
+``missing`` (core joints) and left to the caller (retargeting keeps unplaced joints at their rest
+rotation).
+
 Limits: the rest must stand (T-pose, A-pose; not sitting, not arms above the head); a head-top
 end joint that counts (weighted, or in a clip) and has no siblings is read as the head (its
-parent as ``neck1``); quadrupeds, props and single chains are refused, never half mapped.
+parent as ``neck1``); quadrupeds, props and single chains are refused, never half mapped; an
+arm without finger chains on a rig whose shoulder joints lie nearer the spine than its thigh
+joints would be read from its first joint beyond that distance.
 """
 
 from __future__ import annotations
@@ -69,17 +83,22 @@ HAND_MIN_FRACTION = 0.5      # finger chains branch beyond this fraction of the 
 ANKLE_HEIGHT = 0.15          # ankles lie within this fraction of the hips' height above the ground
 BEND_WEIGHT = 2.0            # limb split score: imbalance + BEND_WEIGHT * bend
 MIN_FACING = 0.01            # facing evidence below this fraction of the height: left/right unknown
+# an upper arm lies this many times the thighs' distance from the spine, or more (shared rigs and
+# clips: upper arms 1.26 .. 2.2 times, clavicles 0.07 .. 0.76 times)
+SHOULDER_OUT = 1.0
 ZERO_BONE = 1e-3             # a bone shorter than this fraction of the height has no direction
 
 
 class Skeleton(NamedTuple):
     """The arguments of ``find_humanoid`` for one rest pose: parents (k,) int, positions (k, 3)
-    float64, up (3,) float64 or None (+Y), active (k,) bool or None (all)."""
+    float64, up (3,) float64 or None (+Y), active (k,) bool or None (all), skin (k, 3) float64
+    or None (the centre of the mesh each joint moves, NaN where none; a character's)."""
 
     parents: np.ndarray
     positions: np.ndarray
     up: np.ndarray | None = None
     active: np.ndarray | None = None
+    skin: np.ndarray | None = None
 
 
 @dataclass
@@ -101,7 +120,8 @@ class _Refused(Exception):
 
 
 def find_humanoid(parents: np.ndarray, positions: np.ndarray, up: np.ndarray | None = None,
-                  active: np.ndarray | None = None, names: list[str] | None = None) -> Humanoid:
+                  active: np.ndarray | None = None, skin: np.ndarray | None = None,
+                  names: list[str] | None = None) -> Humanoid:
     """Label the humanoid joints of a skeleton from its tree and rest geometry.
 
     parents : (k,) int, -1 for roots, topologically ordered (parents before children).
@@ -109,9 +129,12 @@ def find_humanoid(parents: np.ndarray, positions: np.ndarray, up: np.ndarray | N
     up : (3,) float64 the world up axis (default +Y).
     active : (k,) bool, joints that count as leaves and chain ends (default all); branching is
       read from the whole tree.
+    skin : (k, 3) float64, the centre of the rest mesh each joint moves (NaN where none), or
+      None; read only for the facing of a skeleton whose joints do not show it.
     names : k joint names, only to name joints in ``reason`` (default ``#<index>``).
     Returns a ``Humanoid``; a skeleton that is not an upright humanoid comes back with
-    ``reason`` set and no labels, never with a guess.
+    ``reason`` set and no labels, never with a guess. A partial humanoid comes back with what
+    it has (``missing`` lists the core joints it lacks).
     """
     parents = np.asarray(parents, dtype=np.int64)
     pos = np.asarray(positions, dtype=np.float64)
@@ -123,16 +146,20 @@ def find_humanoid(parents: np.ndarray, positions: np.ndarray, up: np.ndarray | N
     up = np.array([0.0, 1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
     up = up / max(float(np.linalg.norm(up)), EPS_LENGTH)
     active = np.ones(k, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    if skin is not None:
+        skin = np.asarray(skin, dtype=np.float64)
+        if skin.shape != (k, 3):
+            raise ValueError(f"skin must be ({k}, 3), got {skin.shape}")
     try:
-        labels = _Finder(parents, pos, up, active, names).run()
+        labels = _Finder(parents, pos, up, active, names, skin).run()
     except _Refused as e:
         return Humanoid({}, CORE, str(e))
     return Humanoid(labels, tuple(c for c in CORE if c not in labels), None)
 
 
 class _Finder:
-    def __init__(self, parents, pos, up, active, names):
-        self.parents, self.pos, self.up = parents, pos, up
+    def __init__(self, parents, pos, up, active, names, skin=None):
+        self.parents, self.pos, self.up, self.skin = parents, pos, up, skin
         self.names = list(names) if names is not None else [f"#{j}" for j in range(len(parents))]
         k = len(parents)
         self.kids: list[list[int]] = [[] for _ in range(k)]
@@ -200,6 +227,11 @@ class _Finder:
     def horizontal(self, v: np.ndarray) -> np.ndarray:
         return v - (v @ self.up) * self.up
 
+    def off_axis(self, j: int, origin: int, axis: np.ndarray) -> float:
+        """Distance of joint ``j`` from the line through joint ``origin`` along unit ``axis``."""
+        v = self.pos[j] - self.pos[origin]
+        return float(np.linalg.norm(v - (v @ axis) * axis))
+
     # --- the steps ------------------------------------------------------------------------
     def run(self) -> dict[str, int]:
         hips, feet = self.find_hips()
@@ -213,12 +245,15 @@ class _Finder:
         labels |= self.trunk_labels(spine, arms)
         split = self.lca(*feet)
         legs = [self.leg(self.path(split, f)) for f in feet]
-        arm_chains = [self.arm(chest_branch) for chest_branch in arms]
+        axis = _unit(self.pos[labels["head"]] - self.pos[hips])
+        shoulder = SHOULDER_OUT * min(self.off_axis(leg["thigh"], hips, axis) for leg in legs)
+        arm_chains = [self.arm(chest_branch, lambda j: self.off_axis(j, hips, axis) >= shoulder)
+                      for chest_branch in arms]
         left = self.left_axis(legs, labels)
         legs.sort(key=lambda leg: -float(self.pos[leg["thigh"]] @ left))
-        arm_chains.sort(key=lambda arm: -float(self.pos[arm["hand"]] @ left))
+        arm_chains.sort(key=lambda arm: -float(self.pos[arm.get("hand", arm["forearm"])] @ left))
         chest = labels["chest"]
-        sides = [float((self.pos[a["hand"]] - self.pos[chest]) @ left) for a in arm_chains]
+        sides = [float((self.pos[a.get("hand", a["forearm"])] - self.pos[chest]) @ left) for a in arm_chains]
         if not (sides[0] > 0 > sides[1]):
             raise _Refused("its two arm chains do not lie on either side of the spine")
         for s, leg, arm in zip(SIDES, legs, arm_chains):
@@ -292,12 +327,13 @@ class _Finder:
             out[name] = j
         return out
 
-    def split_limb(self, chain: list[int], end: int) -> tuple[int, int] | None:
-        """Indices (u, f) into ``chain`` with u < f < end splitting chain[u] .. chain[end] into
-        two straight bones of equal length: the smallest imbalance + BEND_WEIGHT * bend."""
+    def split_limb(self, chain: list[int], end: int, first: int = 0) -> tuple[int, int] | None:
+        """Indices (u, f) into ``chain`` with first <= u < f < end splitting chain[u] ..
+        chain[end] into two straight bones of equal length: the smallest imbalance +
+        BEND_WEIGHT * bend."""
         p = self.pos[chain]
         best, score = None, np.inf
-        for u in range(end - 1):
+        for u in range(first, end - 1):
             for f in range(u + 1, end):
                 l1, l2 = np.linalg.norm(p[f] - p[u]), np.linalg.norm(p[end] - p[f])
                 if min(l1, l2) <= ZERO_BONE * self.height:
@@ -327,26 +363,40 @@ class _Finder:
                 out[name] = j
         return out
 
-    def arm(self, root: int) -> dict[str, int]:
-        """Arm labels along the chain from ``root`` (the branch leaving the spine) to the hand."""
+    def arm(self, root: int, out_at_shoulder=lambda j: True) -> dict[str, int]:
+        """Arm labels along the chain from ``root`` (the branch leaving the spine) to the hand,
+        or to the elbow when no hand joint is left beyond two bones. ``out_at_shoulder(j)``: the
+        joint lies as far from the spine as an upper arm does (joints before the first such one
+        are clavicles)."""
         base = self.pos[int(self.parents[root])]
         tip = max((x for x in self.subtree(root) if self.live[x]),
                   key=lambda x: (float(np.linalg.norm(self.pos[x] - base)), -x))
         chain = [root] + self.path(root, tip)
         arc = np.cumsum(np.linalg.norm(np.diff(np.vstack([base, self.pos[chain]]), axis=0), axis=1))  # (m,)
-        hand = len(chain) - 1
+        hand = None  # where finger chains branch
         for i in range(len(chain) - 2, -1, -1):
             if len(self.kids[chain[i]]) >= 2 and arc[i] >= HAND_MIN_FRACTION * arc[-1]:
                 hand = i
                 break
-        uf = self.split_limb(chain, hand)
+        end = len(chain) - 1 if hand is None else hand
+        uf = anyhow = self.split_limb(chain, end)
+        if hand is None:  # the chain's end is a hand, or (no hand joint) an elbow
+            first = next((i for i, j in enumerate(chain) if out_at_shoulder(j)), 0)  # the first upper arm candidate
+            uf = self.split_limb(chain, end, first) if first else uf
+            if uf is None and end - 1 >= first and self.bone_ok(chain[end - 1], chain[end]):
+                uf, end = (end - 1, end), None  # it ends at the elbow: upper arm and forearm, no hand
+            uf = uf or anyhow  # no two bones beyond the shoulder, nor an elbow end: as the bones say
         if uf is None:
             raise _Refused("an arm chain has no joint for the elbow")
         u, f = uf
-        out = {"upperarm": chain[u], "forearm": chain[f], "hand": chain[hand]}
+        out = {"upperarm": chain[u], "forearm": chain[f]} | ({} if end is None else {"hand": chain[end]})
         if u >= 1:
             out["clavicle"] = chain[u - 1]
         return out
+
+    def bone_ok(self, a: int, b: int) -> bool:
+        """The bone from joint ``a`` to ``b`` has a length (more than ``ZERO_BONE`` of the height)."""
+        return float(np.linalg.norm(self.pos[b] - self.pos[a])) > ZERO_BONE * self.height
 
     def left_axis(self, legs: list[dict[str, int]], labels: dict[str, int]) -> np.ndarray:
         """Unit vector to the character's left: ``up x forward``, forward voted by the toes,
@@ -368,14 +418,22 @@ class _Finder:
         front = [c for c in self.kids[head] if self.live[c]]
         if front:
             votes += float(self.horizontal(self.pos[front].mean(axis=0) - self.pos[head]) @ normal)
+        if abs(votes) < MIN_FACING * self.height and self.skin is not None:
+            for leg in legs:  # no toe joints, straight knees: the feet's mesh reaches forward
+                foot = leg.get("foot")
+                if foot is not None and leg.get("toe") is None and np.isfinite(self.skin[foot]).all():
+                    votes += float(self.horizontal(self.skin[foot] - self.pos[foot]) @ normal)
         if abs(votes) < MIN_FACING * self.height:
             raise _Refused("it does not show which way it faces (no toes, no forward joints on the head, "
-                           "straight knees), so left and right are unknown")
+                           "straight knees, no foot mesh reaching forward), so left and right are unknown")
         forward = normal if votes > 0 else -normal
         return np.cross(self.up, forward)
 
     def fingers(self, arm: dict[str, int]) -> dict[str, int]:
-        """Finger labels of one hand; {} when the hand has fewer than two chains."""
+        """Finger labels of one hand; {} when the hand has fewer than two chains or the arm
+        no hand."""
+        if "hand" not in arm:
+            return {}
         hand = arm["hand"]
         ph = self.pos[hand]
         axis = _unit(ph - self.pos[arm["forearm"]])

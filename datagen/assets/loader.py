@@ -1,7 +1,9 @@
 """Load any supported character file.
 
-``load_character(path)`` dispatches on the extension (.glb / .gltf -> glTF reader, .fbx ->
-ufbx reader in a child process); anything else is an ``UnsupportedAssetError``. What the readers
+``load_character(path)`` dispatches on the extension (.glb / .gltf -> glTF reader, .vrm -> the
+glTF reader and the file's VRM extension (``vrm.vrm_character``: its humanoid map in the report,
+a VRM 0.x avatar turned to face +Z), .fbx -> ufbx reader in a child process); anything else (a
+.vrma animation included: it is a motion) is an ``UnsupportedAssetError``. What the readers
 share lives in ``readers.py``: they import it, never this module, so imports only go one way. The
 readers are imported when a file is read (a cached load needs neither them nor scipy.spatial).
 
@@ -9,7 +11,7 @@ readers are imported when a file is read (a cached load needs neither them nor s
 cache (``$DATAGEN_CACHE/characters``, ``datagen.cache``), keyed by the file's bytes, ``strict``,
 the readers' code and the versions of the libraries they use: a build's later shards read the
 arrays instead of parsing the file again (an FBX costs a child interpreter). A .gltf file, or a
-.glb whose buffers name other files, is always read (its key would have to cover those files).
+.glb / .vrm whose buffers name other files, is always read (its key would have to cover those files).
 """
 
 from __future__ import annotations
@@ -21,17 +23,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UnsupportedAssetError
+from ..errors import AssetFormatError, UnsupportedAssetError
 from .character import Character
 
-CHARACTER_EXTENSIONS = (".glb", ".gltf", ".fbx")
+CHARACTER_EXTENSIONS = (".glb", ".gltf", ".fbx", ".vrm")
 CACHE_KIND = "characters"
 #: the modules a character file is read with (their fingerprint keys a cached load)
-READER_MODULES = ("datagen.assets.loader", "datagen.assets.gltf", "datagen.assets.fbx", "datagen.assets.ufbx_scene",
+READER_MODULES = ("datagen.assets.loader", "datagen.assets.gltf", "datagen.assets.gltf_codecs", "datagen.assets.vrm",
+                  "datagen.assets.fbx",
+                  "datagen.assets.ufbx_scene",
                   "datagen.assets.readers", "datagen.assets.weights", "datagen.assets.skeleton_maps",
                   "datagen.assets.character", "datagen.joint_names", "datagen.geometry.transforms",
                   "datagen.constants", "datagen.errors")
-READER_LIBRARIES = ("numpy", "scipy", "ufbx")
+READER_LIBRARIES = ("numpy", "scipy", "ufbx", "DracoPy")
 _ARRAYS = ("vertices", "faces", "parents", "bind_global", "inverse_bind", "skin_joints", "skin_weights",
            "rest_translation", "rest_rotation", "rest_scale", "base", "joint_nodes")
 #: the arrays of a cached load: name -> (dtype kind, shape), None any length (``cache.conforms``)
@@ -43,29 +47,48 @@ _SPEC = {"vertices": ("f", (None, 3)), "faces": ("i", (None, 3)), "parents": ("i
 
 
 def load_character(path: str | os.PathLike, strict: bool = False, cache: bool = False) -> Character:
-    """Read a rigged character (.glb, .gltf, .fbx) into a ``Character`` in world space at bind pose.
+    """Read a rigged character (.glb, .gltf, .vrm, .fbx) into a ``Character`` in world space at
+    bind pose.
 
     ``strict`` turns every weight-hygiene fix into a ``SkinError``. ``cache``: through the
     machine's cache (see the module docstring); the character is the same either way.
     """
     ext = Path(path).suffix.lower()
+    if ext == ".vrma":
+        raise UnsupportedAssetError(path, "a .vrma file is a VRM animation (a motion: --motion, [motions] globs), "
+                                          f"not a character; expected one of {', '.join(CHARACTER_EXTENSIONS)}")
     if ext not in CHARACTER_EXTENSIONS:
         raise UnsupportedAssetError(path, f"unsupported character extension {ext or '(none)'!r}; "
                                           f"expected one of {', '.join(CHARACTER_EXTENSIONS)}")
-    if cache and ext != ".gltf" and not (ext == ".glb" and _names_other_files(path)):
+    if cache and ext != ".gltf" and not (ext in (".glb", ".vrm") and _names_other_files(path)):
         return _cached_load(path, strict)
     return _read(path, strict)
 
 
 def _read(path: str | os.PathLike, strict: bool) -> Character:
-    """The reader of ``path``'s extension (.glb / .gltf / .fbx, lower case or not) on it."""
-    if Path(path).suffix.lower() == ".fbx":
+    """The reader of ``path``'s extension (.glb / .gltf / .vrm / .fbx, lower case or not) on it."""
+    ext = Path(path).suffix.lower()
+    if ext == ".fbx":
         from .fbx import load_fbx
 
         return load_fbx(path, strict=strict)
     from .gltf import load_gltf
 
-    return load_gltf(path, strict=strict)
+    c = load_gltf(path, strict=strict)
+    if ext != ".vrm":
+        return c
+    from .gltf import parse_container
+    from .readers import read_asset
+    from .vrm import vrm_character
+
+    data, sha = read_asset(path)
+    if sha != c.sha256:
+        raise AssetFormatError(path, "the file changed while it was read; expected the same bytes twice")
+    doc, _ = parse_container(data, os.fspath(path))
+    try:
+        return vrm_character(c, doc)
+    except (TypeError, KeyError, AttributeError, IndexError, ValueError) as e:
+        raise AssetFormatError(path, f"malformed VRM extension ({type(e).__name__}: {e})") from e
 
 
 def _cached_load(path: str | os.PathLike, strict: bool) -> Character:

@@ -119,7 +119,7 @@ def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
 
 
 def motion_pose(character, ref: str, frame: int | None = None, time: float | None = None) -> tuple[Pose, str]:
-    """One pose of clip ``ref`` (``FILE`` or ``FILE#CLIP``: BVH, glTF animation, FBX take) on
+    """One pose of clip ``ref`` (``FILE`` or ``FILE#CLIP``: BVH, glTF / VRM / VRMA animation, FBX take) on
     ``character`` at ``frame`` (default 0) or ``time`` (the clip's own seconds, evaluated with
     its interpolation; BVH: slerp between frames) -> (Pose for ``rest="bind"``, description).
 
@@ -171,7 +171,9 @@ def cmd_pose(args) -> int:
     [--skinning lbs|dqs] -o OUT``.
 
     Writes the posed mesh in the character's merged vertex order and world coordinates
-    (glTF: scene world space, Y up, file units). ``--pose`` also takes the JSON inline.
+    (glTF: scene world space, Y up, file units; a VRM 0.x avatar turned to face +Z, as
+    ``vrm.turn_character`` reads it). CHARACTER is a .glb / .gltf / .vrm / .fbx file; a .vrma
+    clip (VRM animation) drives it through both humanoid maps. ``--pose`` also takes the JSON inline.
     """
     from ..geometry.skinning import character_pose_globals, dqs, lbs, skin_matrices
     from .loader import load_character

@@ -1,16 +1,21 @@
 """Retargeting BVH clips onto rigged characters: joint-name mapping and per-bone rest alignment.
 
-Mapping (``map_joints``): names are normalized (``datagen.joint_names``: namespace prefixes
-such as ``mixamorig7:``, case and ``_ - . space`` removed); each skeleton's naming convention is
-detected (``skeleton_maps``) and gives each joint its canonical label (``humanoid_labels``).
+Mapping (``map_joints``): a humanoid map the file itself carries comes first (a VRM avatar's
+``humanBones``, ``vrm.py``: the character's ``report["humanoid_declared"]``; a .vrm / .vrma clip,
+whose joints the clip reader names by their VRM bone): those joints get their canonical label
+from it (``HumanoidRest.declared``, by "file"). Then names are normalized (``datagen.joint_names``:
+namespace prefixes such as ``mixamorig7:``, case and ``_ - . space`` removed); each skeleton's
+naming convention is detected (``skeleton_maps``) and gives each joint its canonical label
+(``humanoid_labels``), where the file's map left it and the label free.
 When the names leave a core humanoid joint unlabelled (Maya-style ``L_armUpper0001_bind_JNT``,
 unnamed glTF nodes), the skeleton's tree and rest geometry label the rest
 (``humanoid.find_humanoid``): names win where they label a joint, and the shape's labels of a
 limb (or of the trunk) are used only where they agree with every name label of that limb.
 Joints are matched by exact normalized name and through the canonical labels. When both
 skeletons use the same convention (or neither is recognised) exact names go first; when they
-differ the canonical labels go first, because the same word can name different joints (CMU
-``Spine1`` is the chest, Mixamo ``Spine1`` the mid spine). A user map overrides both.
+differ, or a file's map labelled either, the canonical labels go first, because the same word
+can name different joints (CMU ``Spine1`` is the chest, Mixamo ``Spine1`` the mid spine). A user
+map overrides both.
 
 Motion transfer (``retarget``), in world space (clip and character are both Y up):
 
@@ -28,7 +33,12 @@ Motion transfer (``retarget``), in world space (clip and character are both Y up
   * several non-collinear aims (hips, chest): ``Delta_t`` is the least-squares rotation
     (Kabsch) taking the character's bind bone directions onto the clip's at ``t``;
   * no aim (hands without mapped fingers, head): ``Delta_t = D_t @ A`` with ``A`` inherited
-    from the nearest mapped ancestor, so the end keeps its rest pose relative to its bone.
+    from the nearest mapped ancestor, so the end keeps its rest pose relative to its bone;
+  * a leaf the rig ends its limb at (a forearm without a hand joint, a shin without a foot)
+    whose clip joint goes on to one core joint (the clip's hand, foot): one aim, at that clip
+    joint, along the leaf's own bone as its mesh shows it (``leaf_bone``: its parent bone
+    continued when the mesh lies within ``LEAF_STRAIGHT_DEG`` of that, else towards the mesh's
+    centre), so the rig's forearm follows the clip's forearm, not the clip's rest elbow bend.
 - Unmapped joints keep their bind-pose local rotation (identity delta); mapped joints below
   them still get the world rotation above, because every local delta is solved against the
   parent's actual posed world rotation.
@@ -56,6 +66,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 
@@ -76,6 +87,8 @@ from datagen.joint_names import normalize_joint_name
 DEGENERATE_REST_RATIO = 0.1
 # Aim sets whose directions span less than this (second/first singular value) count as one aim.
 COLLINEAR_AIM_RATIO = 0.05
+# A leaf's mesh within this angle of its parent bone continued: the leaf's bone is that (straight).
+LEAF_STRAIGHT_DEG = 5.0
 # Two rests are one skeleton when their joint positions agree within this fraction of the extent
 # (after a translation and a uniform scale; float32 files round at about 1e-7).
 SAME_SKELETON_TOL = 1e-5
@@ -83,7 +96,7 @@ SAME_SKELETON_TOL = 1e-5
 MEMO_MAPS = 1024
 MAP_KIND = "retarget"
 MAP_MODULES = ("datagen.assets.retarget", "datagen.assets.humanoid", "datagen.assets.skeleton_maps",
-               "datagen.joint_names", "datagen.assets.bvh", "datagen.geometry.transforms",
+               "datagen.assets.vrm", "datagen.joint_names", "datagen.assets.bvh", "datagen.geometry.transforms",
                "datagen.geometry.skinning")
 # RetargetMap.mode of a character joint
 UNMAPPED, KABSCH, SWING, END = 0, 1, 2, 3
@@ -91,14 +104,36 @@ UNMAPPED, KABSCH, SWING, END = 0, 1, 2, 3
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
+class HumanoidRest(Skeleton):
+    """A ``humanoid.Skeleton`` (the arguments of ``find_humanoid``, which it unpacks to) with the
+    canonical labels its file declares: ``declared``, k entries of a canonical name or None (a
+    VRM's humanoid map, ``vrm.py``), () for none. ``HumanoidRest(*skeleton_fields, declared=...)``."""
+
+    declared: tuple = ()
+
+    def __new__(cls, *fields_, declared=(), **named):
+        self = super().__new__(cls, *fields_, **named)
+        self.declared = tuple(declared)
+        return self
+
+
+def declared_of(rests: Sequence) -> tuple:
+    """The labels the first of ``rests`` that declares any declares (``HumanoidRest.declared``), or ()."""
+    for rest in rests:
+        d = tuple(getattr(rest, "declared", ()) or ())
+        if any(d):
+            return d
+    return ()
+
+
 @dataclass
 class Labels:
     """Canonical labels of a skeleton's joints (``humanoid_labels``).
 
     canonical : per joint, its canonical name (``skeleton_maps`` vocabulary) or None.
-    by : per joint, "names" or "shape" (who placed it), or None.
+    by : per joint, "file" (its file's humanoid map), "names" or "shape" (who placed it), or None.
     convention : the naming convention detected, or None.
-    missing : ``humanoid.CORE`` names that neither names nor shape placed.
+    missing : ``humanoid.CORE`` names that neither the file's map, names nor shape placed.
     reason : why the shape could not help (the skeleton is not a humanoid), when it was asked.
     rests_read : how many of the rests ``find_humanoid`` looked at (0: the names were enough).
     """
@@ -111,19 +146,30 @@ class Labels:
     rests_read: int = 0
 
 
-def humanoid_labels(names: Sequence[str], rests: Sequence[Skeleton] = ()) -> Labels:
-    """Label joints by their names, then, when a core humanoid joint is left, by the shape of
-    the first of ``rests`` that ``find_humanoid`` accepts (a character's bind pose; a clip's
-    zero pose, then its frame 0). Names win: a shape label only goes to a joint the names left
-    unlabelled, and a limb's (or the trunk's) shape labels are dropped when one of them
-    disagrees with a name label.
+def humanoid_labels(names: Sequence[str], rests: Sequence[Skeleton | HumanoidRest] = ()) -> Labels:
+    """Label joints by the humanoid map their file declares (``declared_of(rests)``), then by their
+    names, then, when a core humanoid joint is left, by the shape of the first of ``rests`` that
+    ``find_humanoid`` accepts (a character's bind pose; a clip's zero pose, then its frame 0).
+    The file's map wins over names (a name label goes only to a joint the map left unlabelled,
+    and only when the map did not place that label), names win over the shape: a shape label
+    only goes to a joint left unlabelled, and a limb's (or the trunk's) shape labels are dropped
+    when one of them disagrees with a label already placed.
     """
     convention = detect_convention(names)
-    canonical = to_canonical([normalize_joint_name(n) for n in names], convention)
-    by: list[str | None] = ["names" if c else None for c in canonical]
+    named = to_canonical([normalize_joint_name(n) for n in names], convention)
+    declared = declared_of(rests)
+    if declared and len(declared) != len(names):
+        raise ValueError(f"declared labels: {len(declared)} for {len(names)} joints")
+    canonical: list[str | None] = [None] * len(names)
+    by: list[str | None] = [None] * len(names)
     placed: dict[str, int] = {}
-    for j, c in enumerate(canonical):
-        if c:
+    for j, c in enumerate(declared):
+        if c and c not in placed:
+            canonical[j], by[j], placed[c] = c, "file", j
+    by_file = set(placed)
+    for j, c in enumerate(named):
+        if c and canonical[j] is None and c not in by_file:
+            canonical[j], by[j] = c, "names"
             placed.setdefault(c, j)
     reason, read = None, 0
     if rests and any(c not in placed for c in CORE):
@@ -145,11 +191,34 @@ def humanoid_labels(names: Sequence[str], rests: Sequence[Skeleton] = ()) -> Lab
 
 def character_rests(character: Character) -> list[Skeleton]:
     """The character's bind pose as the one rest ``humanoid_labels`` reads; joints that deform
-    nothing (no weight on them or below them) do not count as chain ends."""
+    nothing (no weight on them or below them) do not count as chain ends; the centre of the mesh
+    each joint moves (``skin_centres``) shows the facing of feet without toe joints. The labels
+    the character's file declares (``character_declared``) ride on it (``HumanoidRest``)."""
     axis = character.up_axis.lstrip("+-").lower()
     up = np.zeros(3)
     up[_AXES.get(axis, 1)] = -1.0 if character.up_axis.startswith("-") else 1.0
-    return [Skeleton(np.asarray(character.parents), character.bind_global[:, :3, 3], up, active_joints(character))]
+    return [HumanoidRest(np.asarray(character.parents), character.bind_global[:, :3, 3], up, active_joints(character),
+                         skin_centres(character), declared=character_declared(character))]
+
+
+def character_declared(character: Character) -> tuple:
+    """Per joint, the canonical label the character's file declares for it (a VRM's humanoid map:
+    ``report["humanoid_declared"]`` {joint name: label}, ``vrm.vrm_character``), or None; () when
+    the file declares none."""
+    table = character.report.get("humanoid_declared") if isinstance(character.report, dict) else None
+    if not table:
+        return ()
+    return tuple(table.get(n) for n in character.joint_names)
+
+
+def motion_declared(motion: Motion) -> tuple:
+    """Per joint, the canonical label of a clip read from a .vrm / .vrma file (the clip reader
+    names its humanoid joints by their VRM bone, ``clips.py``), or None; () for other clips."""
+    from datagen.assets import vrm
+
+    if Path(motion.source or "").suffix.lower() not in (vrm.VRM_CHARACTER_EXTENSION, vrm.VRM_ANIMATION_EXTENSION):
+        return ()
+    return tuple(vrm.labels_from_bone_names(motion.joint_names))
 
 
 def active_joints(character: Character) -> np.ndarray:
@@ -159,13 +228,27 @@ def active_joints(character: Character) -> np.ndarray:
     return active
 
 
+def skin_centres(character: Character) -> np.ndarray:
+    """(k, 3) float64: the skin-weighted mean of the bind-pose vertices of each joint (NaN for a
+    joint no vertex is weighted to)."""
+    k = character.n_joints
+    j = np.asarray(character.skin_joints).reshape(-1)  # (v * n,)
+    w = np.asarray(character.skin_weights, dtype=np.float64).reshape(-1)  # (v * n,)
+    v = np.repeat(np.asarray(character.vertices, dtype=np.float64), character.skin_weights.shape[1], axis=0)
+    total = np.bincount(j, weights=w, minlength=k)[:k]  # (k,)
+    sums = np.stack([np.bincount(j, weights=w * v[:, a], minlength=k)[:k] for a in range(3)], axis=1)  # (k, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(total[:, None] > 0, sums / total[:, None], np.nan)
+
+
 def motion_rests(motion: Motion) -> list[Skeleton]:
     """A clip's zero pose, then its frame 0 (for clips whose zero pose is no body, as Bandai's
-    OFFSETs all along +X), Y up."""
-    out = [Skeleton(np.asarray(motion.parents), zero_pose(motion)[1])]
+    OFFSETs all along +X), Y up; with the labels its file declares (``motion_declared``)."""
+    declared = motion_declared(motion)
+    out = [HumanoidRest(np.asarray(motion.parents), zero_pose(motion)[1], declared=declared)]
     if motion.n_frames:
         _, p = chain_fk(motion.parents, motion.rotations[:1], motion.translations[:1])
-        out.append(Skeleton(np.asarray(motion.parents), p[0]))
+        out.append(HumanoidRest(np.asarray(motion.parents), p[0], declared=declared))
     return out
 
 
@@ -221,7 +304,8 @@ def _map(source_names: Sequence[str], target_names: Sequence[str], user_map: Map
         used.add(si)
     exact = (src_norm, tgt_norm)
     canon = (src.canonical, tgt.canonical)
-    passes = [exact, canon] if src.convention == tgt.convention else [canon, exact]
+    by_file = "file" in src.by or "file" in tgt.by
+    passes = [exact, canon] if src.convention == tgt.convention and not by_file else [canon, exact]
     for s_keys, t_keys in passes:
         first: dict[str, int] = {}
         for si, key in enumerate(s_keys):
@@ -432,7 +516,8 @@ class RetargetMap:
       Clip frames the map depends on (the rest reference's, or frame 0 when the shape labels
       looked at it); empty when only the clip's skeleton matters.
     active_read : bool
-      Whether the character's skin (``active_joints``, for its shape labels) mattered.
+      Whether the character's skin (``active_joints`` and ``skin_centres``, for its shape
+      labels) mattered.
     """
 
     parents: np.ndarray
@@ -498,6 +583,8 @@ def build_map(motion: Motion, character: Character, joint_map: Mapping[str, str 
     aim_start, aim_source, aim_dir, aim_weight = [0], [], [], []
     aligned: set[int] = set()
     len_c = len_s = 0.0
+    leaves = _leaf_continuations(motion, mapping, src_labels, kids, rest_p)  # {character leaf: clip joint}
+    centres = skin_centres(character) if leaves else None
     for j in range(k):
         if j in mapping:
             s = source[j] = mapping[j]
@@ -520,6 +607,13 @@ def build_map(motion: Motion, character: Character, joint_map: Mapping[str, str 
                 aim_source += src
                 aim_dir.append(db)
                 aim_weight.append(w)
+            elif j in leaves and (bone := leaf_bone(j, parents, bind_p, centres)) is not None:
+                c_s = leaves[j]  # the clip's next core joint: the bone the leaf follows
+                mode[j], main[j] = SWING, 0
+                align[j] = quat_to_matrix(rotation_between(bone, _unit(rest_p[c_s] - rest_p[s])))
+                aim_source.append(c_s)
+                aim_dir.append(bone[None])
+                aim_weight.append(np.ones(1))
             else:
                 mode[j] = END
                 anc = parents[j]
@@ -539,7 +633,46 @@ def build_map(motion: Motion, character: Character, joint_map: Mapping[str, str 
         aim_weight=np.concatenate(aim_weight) if aim_weight else np.zeros(0), main=main, align=align,
         rest_r=rest_r, base_r=_polar_rotation(character.base), bind_r=_polar_rotation(character.bind_global),
         local_r=quat_to_matrix(bind_q), top_source=int(mapping[top]), ratio=_ratio(len_c, len_s, bind_p, rest_p),
-        frames_read=np.asarray(sorted(frames_read), dtype=np.int64), active_read=tgt_labels.rests_read > 0)
+        frames_read=np.asarray(sorted(frames_read), dtype=np.int64),
+        active_read=tgt_labels.rests_read > 0 or centres is not None)
+
+
+def _leaf_continuations(motion: Motion, mapping: dict[int, int], src_labels: Labels, kids: list[list[int]],
+                        rest_p: np.ndarray) -> dict[int, int]:
+    """{character joint: clip joint} for the mapped character leaves (no child joint) whose clip
+    joint has exactly one child with a ``humanoid.CORE`` label that drives nothing on the
+    character and has a length in the clip rest (a forearm's hand, a shin's foot)."""
+    clip_kids = _children(np.asarray(motion.parents))
+    driven = set(mapping.values())
+    scale = max(float(np.ptp(rest_p, axis=0).max()), EPS_LENGTH)
+    out = {}
+    for j, s in mapping.items():
+        if kids[j]:
+            continue
+        nxt = [c for c in clip_kids[s] if src_labels.canonical[c] in CORE and c not in driven
+               and np.linalg.norm(rest_p[c] - rest_p[s]) > 1e-6 * scale]
+        if len(nxt) == 1:
+            out[j] = nxt[0]
+    return out
+
+
+def leaf_bone(j: int, parents: np.ndarray, bind_p: np.ndarray, centres: np.ndarray) -> np.ndarray | None:
+    """Unit bind-pose direction of leaf joint ``j``'s bone, which no child joint shows: its parent
+    bone continued when the centre of the mesh it moves (``centres`` (k, 3), ``skin_centres``)
+    lies within ``LEAF_STRAIGHT_DEG`` of that (the usual straight elbow or knee; the mesh's centre
+    is a degree or two off the bone), else towards that centre; None when it moves no mesh."""
+    scale = max(float(np.ptp(bind_p, axis=0).max()), EPS_LENGTH)
+    to_mesh = centres[j] - bind_p[j]
+    if not np.isfinite(to_mesh).all() or np.linalg.norm(to_mesh) <= 1e-6 * scale:
+        return None
+    to_mesh = to_mesh / np.linalg.norm(to_mesh)
+    a = int(parents[j])
+    while a >= 0 and np.linalg.norm(bind_p[j] - bind_p[a]) <= 1e-6 * scale:
+        a = int(parents[a])
+    if a < 0:
+        return to_mesh
+    straight = _unit(bind_p[j] - bind_p[a])
+    return straight if float(straight @ to_mesh) >= np.cos(np.radians(LEAF_STRAIGHT_DEG)) else to_mesh
 
 
 def apply_map(rmap: RetargetMap, motion: Motion, idx: np.ndarray, root: str = "drop") -> Pose:
@@ -644,15 +777,17 @@ def retarget_map(motion: Motion, character: Character, joint_map: Mapping[str, s
 def map_key(motion: Motion, character: Character, joint_map: Mapping[str, str | None] | None = None,
             rest_frame: int | str | None = None) -> str:
     """Cache key of the map of ``motion``'s skeleton (joint names, parents, OFFSETs) onto
-    ``character``'s (joint names, parents, bind and base transforms, up axis), with the joint
-    map, the rest frame and the code (``map_code``)."""
+    ``character``'s (joint names, parents, bind and base transforms, up axis), the labels both
+    files declare (``motion_declared``, ``character_declared``), with the joint map, the rest
+    frame and the code (``map_code``)."""
     user = sorted((str(t), s) for t, s in (joint_map or {}).items())
     return cache.make_key("retarget-map", map_code(), list(motion.joint_names),
                           cache.array_digest(np.asarray(motion.parents, dtype=np.int64), motion.offsets),
                           list(character.joint_names),
                           cache.array_digest(np.asarray(character.parents, dtype=np.int64),
                                              character.bind_global, character.base),
-                          character.up_axis, user, rest_frame)
+                          character.up_axis, user, rest_frame,
+                          list(motion_declared(motion)), list(character_declared(character)))
 
 
 @functools.lru_cache(maxsize=None)
@@ -668,7 +803,7 @@ def _dependent_key(key: str, motion: Motion, character: Character, frames: np.nd
     """``key`` with the clip frames and the character skin a map read."""
     f = frames.tolist()
     return cache.make_key(key, f, cache.array_digest(motion.rotations[f], motion.translations[f]) if f else None,
-                          cache.array_digest(active_joints(character)) if active else None)
+                          cache.array_digest(active_joints(character), skin_centres(character)) if active else None)
 
 
 def _lookup(key: str, spec: dict) -> RetargetMap | dict | None:

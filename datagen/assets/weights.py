@@ -3,14 +3,19 @@
 Rules (each fix is counted in the returned report; ``strict=True`` turns a fix into a
 ``SkinError`` instead):
 
-- NaN, inf or negative weights fail the asset (always).
+- NaN, inf and negative weights are dropped (set to 0): ``entries_dropped`` (``entries_nonfinite``
+  + ``entries_negative``) counts them, ``rows_repaired`` the rows that had one. A repaired row
+  that keeps a positive weight is renormalized from what is left (``rows_renormalized``); one
+  left empty is filled like a zero row below (``rows_emptied``, also in ``rows_zero_filled``).
+  ``strict=True`` refuses any of them, naming the count (a file's ``strict_weights``).
 - A positive weight on a joint index outside ``[0, n_joints)`` fails the asset (always).
 - Slots naming the same joint twice in one row are merged (weights summed; lossless, not a fix).
 - The ``n`` largest influences are kept, ``n = min(MAX_INFLUENCES, m)``; rows that lose a
   positive weight are counted as ``rows_truncated`` (a fix).
 - Rows with a positive sum are normalized to sum 1 (Blender and three.js do the same); rows
   whose sum was off by more than ``WEIGHT_SUM_TOLERANCE`` are counted as ``rows_off_1pct``
-  (a fix). Rows off by less (quantization, float rounding) are normalized silently.
+  (a fix; a repaired row is counted in ``rows_repaired`` instead). Rows off by less
+  (quantization, float rounding) are normalized silently.
 - Rows summing to zero take the weights of the nearest weighted vertex (``rows_zero_filled``,
   a fix). A skin with no weighted vertex at all fails.
 """
@@ -75,7 +80,8 @@ def clean_weights(joints: np.ndarray, weights: np.ndarray, vertices: np.ndarray,
 
     Returns
     -------
-    joints : (v, n) int32, weights : (v, n) float64 (rows sum to 1), report : dict of counters.
+    joints : (v, n) int32, weights : (v, n) float64 (rows sum to 1), report : dict of counters
+      (``weight_sum_min`` / ``max``: the row sums after dropping bad entries, before normalizing).
     """
     joints = np.asarray(joints)
     weights = np.asarray(weights, dtype=np.float64)
@@ -88,14 +94,17 @@ def clean_weights(joints: np.ndarray, weights: np.ndarray, vertices: np.ndarray,
         raise SkinError(path, "the skinned mesh has no vertices")
     if m == 0:
         raise SkinError(path, "no skin influences (JOINTS/WEIGHTS) on the skinned mesh")
-    bad = ~np.isfinite(weights)
-    if bad.any():
-        r = int(np.argwhere(bad)[0, 0])
-        raise SkinError(path, f"{int(bad.sum())} skin weights are NaN or inf (first at vertex {r}); "
-                              "expected finite weights >= 0")
-    if (weights < 0).any():
-        r = int(np.argwhere(weights < 0)[0, 0])
-        raise SkinError(path, f"negative skin weight {weights[r].min():g} at vertex {r}; expected weights >= 0")
+    nonfinite = ~np.isfinite(weights)  # (v, m)
+    negative = np.isfinite(weights) & (weights < 0)  # (v, m)
+    dropped = nonfinite | negative
+    repaired = dropped.any(axis=1)  # (v,) rows that lose an entry
+    n_nonfinite, n_negative, n_repaired = int(nonfinite.sum()), int(negative.sum()), int(repaired.sum())
+    if strict and n_repaired:
+        r = int(np.flatnonzero(repaired)[0])
+        raise SkinError(path, f"strict: {n_nonfinite + n_negative} skin weights are NaN, inf or negative "
+                              f"({n_nonfinite} NaN or inf, {n_negative} negative) on {n_repaired} vertices "
+                              f"(first at vertex {r}: {weights[r].tolist()}); expected finite weights >= 0")
+    weights = np.where(dropped, 0.0, weights)
     joints = joints.astype(np.int64)
     live = weights > 0  # (v, m)
     out_of_range = live & ((joints < 0) | (joints >= n_joints))
@@ -114,7 +123,7 @@ def clean_weights(joints: np.ndarray, weights: np.ndarray, vertices: np.ndarray,
 
     zero = sums <= EPS_WEIGHT
     positive = ~zero
-    off = positive & (np.abs(sums - 1.0) > WEIGHT_SUM_TOLERANCE)
+    off = positive & ~repaired & (np.abs(sums - 1.0) > WEIGHT_SUM_TOLERANCE)  # repaired rows: rows_repaired
     n_zero, n_off = int(zero.sum()), int(off.sum())
     report = {
         "influences": n,
@@ -123,6 +132,12 @@ def clean_weights(joints: np.ndarray, weights: np.ndarray, vertices: np.ndarray,
         "rows_truncated": truncated,
         "rows_off_1pct": n_off,
         "rows_zero_filled": n_zero,
+        "entries_dropped": n_nonfinite + n_negative,
+        "entries_nonfinite": n_nonfinite,
+        "entries_negative": n_negative,
+        "rows_repaired": n_repaired,
+        "rows_renormalized": int((repaired & positive).sum()),
+        "rows_emptied": int((repaired & zero).sum()),
         "weight_sum_min": float(sums.min()),
         "weight_sum_max": float(sums.max()),
     }

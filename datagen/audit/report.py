@@ -4,7 +4,7 @@ shard folder, write ``audit.parquet`` and a self-contained ``report.html``, pick
 Inputs
 ------
 * ``MANIFEST.toml``: ``make_plan``; every source is computed with ``pair.make_source`` and
-  every pair with ``pair.make_pair`` (the manifest's parameters), as a build would.
+  every pair with ``pair.make_target`` and ``pair.make_pairs`` (the manifest's parameters), as a build would.
 * ``SHARD_DIR``: ``SHARD_DIR/build.json`` names the manifest (and its hash, which must still
   match); the pairs present in the shards are audited. ``pair_id``, ``target_anchors``,
   ``completion_dist``, ``to_asset`` and ``wrap_faces`` are read from the shards (selected
@@ -96,12 +96,10 @@ def read_shard_pairs(path: Path) -> dict[str, dict]:
     """pair_id -> {target_anchors (a, 3), completion_dist (c,), to_asset (4, 4), wrap_faces} of one shard."""
     import pyarrow.parquet as pq
 
-    from ..shards.schema import column_to_numpy
+    from ..shards.schema import table_pairs
 
     cols = ["pair_id", "target_anchors", "completion_dist", "to_asset", "wrap_faces"]
-    table = pq.read_table(path, columns=cols)
-    arr = {c: column_to_numpy(table.column(c), table.schema.field(c)) for c in cols}
-    return {pid: {c: arr[c][i] for c in cols[1:]} for i, pid in enumerate(arr["pair_id"])}
+    return {p["pair_id"]: {c: p[c] for c in cols[1:]} for p in table_pairs(pq.read_table(path, columns=cols), cols)}
 
 
 def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=None,
@@ -117,7 +115,7 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
     """
     from ..geometry.transforms import apply
     from ..inputs import ShardInputs, pair_rng, source_rng
-    from ..pair import PairParams, make_pair, make_source, source_mesh
+    from ..pair import PairParams, make_pairs, make_source, make_target, source_mesh
 
     m = plan.manifest
     params = PairParams.from_manifest(m.geometry, m.pairs["skinning"], pairs=m.pairs)
@@ -173,14 +171,22 @@ def audit_plan(plan, shard_dir: Path | None = None, n_worst: int = N_WORST, log=
                     "wrap_seconds": float(wsec), **sa.metrics}
             worst_target = (None, None, -1.0, "")
             r_cov = M.covering_radius(src.points, src.points[src.anchor_idx]) if target_side else 0.0
+            poses, made = {}, {}
+            if target_side:
+                for p in pairs:
+                    prng = pair_rng(m.seed, p.pair_id)
+                    poses[p.pair_id] = tpose = poser.pose(spec.character, p.target, prng)
+                    if stored is None:
+                        made[p.pair_id] = make_target(sk, src, tpose, params, prng, p.record_ids())
+                if stored is None:  # as the build makes them: the source's frame holds all its targets
+                    made = dict(zip(made, make_pairs(sk, src, list(made.values()), params)))
             for p in pairs:
                 row = {"pair_id": p.pair_id, **base, "target_motion": p.target.motion,
                        "target_frame": int(p.target.frame)}
                 if target_side:
-                    prng = pair_rng(m.seed, p.pair_id)
-                    tpose = poser.pose(spec.character, p.target, prng)
+                    tpose = poses[p.pair_id]
                     if stored is None:
-                        rec = make_pair(sk, src, tpose, params, prng, p.record_ids())
+                        rec = made[p.pair_id]
                         got = {"target_anchors": rec.target_anchors, "completion_dist": rec.completion_dist,
                                "to_asset": rec.to_asset, "wrap_faces": rec.wrap_faces}
                     else:

@@ -114,7 +114,7 @@ def read_ground_truth(gt_dir: Path, split: str):
     ``GT_COLUMNS`` (arrays with their record shapes), read one row group at a time."""
     import pyarrow.parquet as pq
 
-    from ..shards.schema import column_to_numpy, schema_metadata
+    from ..shards.schema import schema_metadata, stored_columns, table_pairs
     from ..shards.writer import read_index
 
     try:
@@ -133,9 +133,7 @@ def read_ground_truth(gt_dir: Path, split: str):
                               f"in the manifest (manifests/test_full.toml does)")
         cols = [c for c in GT_COLUMNS if c in names]
         for g in range(pf.metadata.num_row_groups):
-            table = pf.read_row_group(g, columns=cols)
-            arr = {c: column_to_numpy(table.column(c), table.schema.field(c)) for c in cols}
-            yield s["path"], ev["surface_mode"], [{c: arr[c][i] for c in cols} for i in range(table.num_rows)]
+            yield s["path"], ev["surface_mode"], table_pairs(pf.read_row_group(g, columns=stored_columns(cols)), cols)
 
 
 def baseline_meshes(plan, shard_name: str, pair_ids: set[str], kind: str) -> dict:

@@ -62,7 +62,7 @@ def build_shard(task, journal=None) -> dict:
     """Compute and write one shard. Returns the ShardResult fields as a dict."""
     from ..inputs import ShardInputs, pair_rng, source_rng
     from ..plan import SourceSpec
-    from ..pair import PairParams, StageTimer, make_pair, make_source
+    from ..pair import PairParams, StageTimer, make_pairs, make_source, make_target
     from ..shards.schema import SchemaMeta
     from ..shards.writer import temp_path, write_marker, write_shard
     from .base import is_environment_error
@@ -100,6 +100,7 @@ def build_shard(task, journal=None) -> dict:
             for p in live:
                 fail(p, timer.current or "source", e)
             continue
+        targets, made = [], []
         for p in live:
             journal.mark("pair " + p.pair_id)
             try:
@@ -107,10 +108,18 @@ def build_shard(task, journal=None) -> dict:
                     _trigger(fail_at[p.pair_id], temp_path(task.path))
                 rng = pair_rng(task.seed, p.pair_id)
                 tgt_pose = inputs.pose(s.character, p.target, rng)
-                records.append(make_pair(skinner, src, tgt_pose, params, rng, p.record_ids(), timer))
+                targets.append(make_target(skinner, src, tgt_pose, params, rng, p.record_ids(), timer))
+                made.append(p)
             except Exception as e:
                 if is_environment_error(e):  # not the pair's fault: the shard fails, a rerun retries it
                     raise
+                fail(p, timer.current or "pair", e)
+        try:  # the source's frame holds every target made: its pairs are finished together
+            records += make_pairs(skinner, src, targets, params, timer)
+        except Exception as e:
+            if is_environment_error(e):
+                raise
+            for p in made:
                 fail(p, timer.current or "pair", e)
 
     meta = SchemaMeta(geo["n_points"], geo["n_anchors"], geo["n_completion"], geo["point_dtype"],

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from datagen import _pair_kernels
 from datagen.constants import CYLINDER_RADIUS_RATIO, EPS_LENGTH
 from datagen.geometry.skinning import joint_depths
 
@@ -31,6 +32,7 @@ __all__ = [
     "project_to_cylinders",
     "bone_rigid",
     "transform_bones",
+    "carry_projections",
     "cylinder_axes",
 ]
 
@@ -136,6 +138,26 @@ def transform_bones(rigid: np.ndarray, bone_array: np.ndarray) -> np.ndarray:
     b = np.asarray(bone_array, dtype=np.float64).reshape(-1, 2, 3)  # (k, 2, 3)
     out = np.einsum("kij,kpj->kpi", r[:, :3, :3], b) + r[:, None, :3, 3]
     return out.reshape(-1, 6)
+
+
+def carry_projections(source_proj: np.ndarray, rigid: np.ndarray, source_bone: np.ndarray,
+                      dtype=np.float32) -> np.ndarray:
+    """``target_proj``: each projection moved by its bone's rigid motion, from the **stored** arrays.
+
+    source_proj : (n, 3) float16/32/64; rigid : (k, 4, 4) float (``bone_rigid``); source_bone :
+    (n,) int in [0, k). Returns (n, 3) of ``dtype``: ``rigid[b] @ p`` summed in float64 in a fixed
+    order (``pair_kernels`` transform), then rounded once. The builder stores nothing of it and the
+    readers call this same function on the same stored values, so a shard's ``target_proj`` is the
+    same bits wherever it is read.
+    """
+    p = np.ascontiguousarray(source_proj, dtype=np.float64).reshape(-1, 3)
+    r = np.ascontiguousarray(rigid, dtype=np.float64)
+    b = np.ascontiguousarray(source_bone, dtype=np.int64).reshape(-1)
+    if r.ndim != 3 or r.shape[1:] != (4, 4) or len(b) != len(p):
+        raise ValueError(f"carry_projections: source_proj {p.shape}, rigid {r.shape}, source_bone {b.shape}: "
+                         "expected (n, 3), (k, 4, 4), (n,)")
+    out = _pair_kernels.transform(r, p, b, float32=np.dtype(dtype) != np.float64)
+    return np.asarray(out).astype(dtype, copy=False)
 
 
 def bones(globals_: np.ndarray, parents: np.ndarray, rest_globals: np.ndarray | None = None) -> np.ndarray:

@@ -1,8 +1,9 @@
 """``datagen plan MANIFEST [--list FILE.parquet]``: what a build would produce, nothing built.
 
-Prints the inputs, pairs, sources and shards per split, the bytes that will land (the shard
-schema's columns at the compression ``constants.STORED_FRACTION`` measured on real shards) and
-the core-hours (``constants.COST_*``). ``--list`` writes every planned pair (pair_id, split,
+Prints the inputs (with a warning for each humanoid character whose known height is off, as
+``inspect`` warns: ``height_warning_lines``), pairs, sources and shards per split, the bytes that
+will land (the shard schema's columns at the compression ``constants.STORED_FRACTION`` measured
+on real shards) and the core-hours (``constants.COST_*``). ``--list`` writes every planned pair (pair_id, split,
 shard, character, source and target clip and frame, target index) as one Parquet table.
 """
 
@@ -64,6 +65,25 @@ def check_inputs(plan: Plan) -> None:
         raise ConfigError(f"no input: found no {' and no '.join(missing)} ({why})")
 
 
+def height_warning_lines(plan: Plan) -> list[str]:
+    """One warning per character of the plan that is a humanoid outside
+    ``assets.inspect.HUMANOID_HEIGHT_M`` as loaded (units off), naming its id, file and height.
+    The plan loads no character (its cost follows the pairs, not the collection): the heights
+    are those the machine's cache knows (``inspect``, a build's card), and a line counts the
+    characters whose height is not known yet. Procedural characters are generated in range."""
+    from ..assets.inspect import HUMANOID_HEIGHT_M, height_warnings
+    from .collect import procedural_dir
+
+    lo, hi = HUMANOID_HEIGHT_M
+    found, unknown = height_warnings(plan.characters, procedural_dir(plan.manifest),
+                                     plan.manifest.characters["strict_weights"], load=False)
+    lines = [f"warning: character {ident} ({path}) is a humanoid {h:.3g} m tall as loaded, outside {lo:g}-{hi:g} m; "
+             "check its units (unit metadata, armature scale)" for ident, path, h in found]
+    if unknown:
+        lines.append(f"heights of {unknown} character(s) not checked yet: `datagen inspect` or a build's card checks them")
+    return lines
+
+
 def write_list(plan: Plan, path: str | os.PathLike, batch: int = 1 << 16) -> int:
     """Write every planned pair as a Parquet table (``LIST_COLUMNS``, plan order), ``batch`` rows
     at a time, to a temporary name renamed when complete; returns the rows."""
@@ -111,6 +131,8 @@ def cmd_plan(args) -> int:
     print(f"  characters: {len(plan.characters)}   motions: {len(plan.motions)}{own}")
     for ident, reason in plan.input_errors.items():
         print(f"  unreadable input {ident}: {reason}")
+    for line in height_warning_lines(plan):
+        print(f"  {line}")
     per_pair = estimate_pair_bytes(m.geometry)
     total = total_bytes = n_sources = n_eval = 0
     for split in m.splits:

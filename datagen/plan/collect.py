@@ -1,7 +1,7 @@
 """A plan's inputs: the files the globs match, the procedural assets, and every clip's length.
 
 Clip lengths come from what is cheap to read: a BVH file's header (its ``Frames:`` line), the
-clip cache for FBX / glTF files (``assets.clips.list_clips``, decoded once per machine), never
+clip cache for FBX / glTF / VRM / VRMA files (``assets.clips.list_clips``, decoded once per machine), never
 a full parse per plan. An unreadable input is kept with 0 frames and its reason, so that the
 build records its failure per pair and the rest of the plan stands.
 """
@@ -12,12 +12,11 @@ import glob
 import os
 from pathlib import Path
 
+from ..assets.loader import CHARACTER_EXTENSIONS  # .glb, .gltf, .fbx, .vrm: the loader's own list
 from ..cache import cache_root
 from ..errors import ConfigError
 from ..manifest import Manifest
 from .specs import Plan
-
-CHARACTER_EXTENSIONS = (".glb", ".gltf", ".fbx")
 
 
 def resolve_globs(base: Path, patterns: list[str], kinds: tuple[str, ...], empty: list | None = None,
@@ -118,7 +117,7 @@ def _add_bvh(plan: Plan, ident: str, path: str) -> None:
 
 
 def _add_clips(plan: Plan, ident: str, path: str, fps: float | None, owner: str | None) -> None:
-    """The clips of a .glb / .gltf / .fbx file as motions ``<ident>#<clip>`` -> ``<path>#<clip>``
+    """The clips of a .glb / .gltf / .fbx / .vrm / .vrma file as motions ``<ident>#<clip>`` -> ``<path>#<clip>``
     (own clips of character ``owner`` when given). Clips that move no node are left out (a
     motion file without any is reported); an unreadable file stays as one id with 0 frames, so
     that its error is recorded per pair at build time."""

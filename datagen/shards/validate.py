@@ -9,11 +9,12 @@ Checks (the name printed with each problem):
   exists and has the failures schema.
 - ``readable``, ``metadata``, ``schema_version``, ``schema`` (field names and Arrow types vs the
   schema derived from ``FIELDS`` and the file's sizes), ``shape`` (field metadata shape / dtype).
-- Per row: ``finite`` (every float), ``unit_normals``, ``anchor_idx`` (in range, unique),
+- Per row group: ``targets`` (every source row has a target, every per-pair column as many).
+- Per pair (rows count pairs, each source's targets in order; ``target_proj`` is derived, not
+  stored): ``finite`` (every float), ``unit_normals``, ``anchor_idx`` (in range, unique),
   ``joint_count`` (joint fields agree on k), ``source_bone`` and ``bone_parents`` (valid joint
   indices, parents acyclic), ``completion_dist`` (>= 0, non-increasing), ``bone_radius`` (>= 0),
-  ``rigid`` (R^T R = I, det 1, last row 0 0 0 1), ``target_proj`` (= bone_rigid[source_bone]
-  applied to source_proj), ``target_bones`` (= bone_rigid applied to source_bones), ``extent``
+  ``rigid`` (R^T R = I, det 1, last row 0 0 0 1), ``target_bones`` (= bone_rigid applied to source_bones), ``extent``
   (every coordinate in [-1, 1]), ``to_asset`` (affine, invertible), ``skinning`` (lbs | dqs),
   ``split`` (= the index's split), ``unique_pair_id`` (over the folder).
 - Ground truth, in shards whose metadata has ``eval`` (its columns are then part of ``schema``
@@ -33,9 +34,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..errors import ConfigError
+from ..geometry.cylinders import carry_projections
 from ..geometry.transforms import quat_to_matrix
 from ..record import FIELDS, PairRecord
-from .schema import SCHEMA_VERSION, arrow_schema, schema_metadata, table_to_arrays
+from .schema import (SCHEMA_VERSION, arrow_schema, field_per, row_group_pairs, schema_metadata,
+                     schema_version_message, table_to_arrays, target_counts)
 from .writer import FAILURES_SCHEMA, INDEX_NAME, read_index, sha256_files, shard_files
 
 # tolerances, per stored point dtype (float16 keeps ~3 significant digits: 0.5 mm on 1 m)
@@ -185,15 +188,6 @@ def _check_joints(cols: dict, point_dtype: str) -> list[tuple[int, str, str, str
             out.append((r, "bone_rigid", "rigid", f"joint {j}: max|R^T R - I| = {orth[j]:.3g}, det = {det[j]:.6g}, "
                         f"last row {M[j, 3].tolist()} (expected a rotation, det 1, last row 0 0 0 1)"))
             continue
-        if {"source_proj", "target_proj", "source_bone"} <= cols.keys():
-            sp = cols["source_proj"][r].astype(np.float64)  # (n, 3)
-            Mj = M[cols["source_bone"][r]]  # (n, 4, 4)
-            pred = np.einsum("nij,nj->ni", Mj[:, :3, :3], sp) + Mj[:, :3, 3]  # (n, 3)
-            err = np.abs(pred - cols["target_proj"][r]).max(1)  # (n,)
-            if np.nanmax(err, initial=0.0) > tol:
-                i = int(np.nanargmax(err))
-                out.append((r, "target_proj", "target_proj", f"point {i} is {err[i]:.3g} from bone_rigid[source_bone] "
-                            f"applied to source_proj (tolerance {tol:g})"))
         if {"source_bones", "target_bones"} <= cols.keys():
             sbn = cols["source_bones"][r].astype(np.float64).reshape(k, 2, 3)  # (k, head/tail, 3)
             pred = np.einsum("kij,ksj->ksi", R, sbn) + M[:, None, :3, 3]  # (k, 2, 3)
@@ -240,8 +234,7 @@ def _check_schema(name: str, schema: pa.Schema) -> tuple[list[Problem], dict | N
     except ValueError as e:
         return [Problem(name, None, None, "metadata", str(e))], None
     if meta.get("schema_version") != SCHEMA_VERSION:
-        return [Problem(name, None, None, "schema_version",
-                        f"schema version {meta.get('schema_version')!r}, expected {SCHEMA_VERSION}")], None
+        return [Problem(name, None, None, "schema_version", schema_version_message(meta.get("schema_version")))], None
     try:
         expected = arrow_schema(meta["n_points"], meta["n_anchors"], meta["n_completion"], meta["point_dtype"],
                                 eval=meta.get("eval"))
@@ -279,21 +272,27 @@ def validate_shard(path: str | Path, name: str | None = None, split: str | None 
     if problems or meta is None:
         return problems
     point_dtype, n_points = meta["point_dtype"], int(meta["n_points"])
+    group_pairs = row_group_pairs(pf.metadata)
     row0 = 0
     for g in range(pf.metadata.num_row_groups):
         try:
             table = pf.read_row_group(g)
         except Exception as e:
             problems.append(Problem(name, row0, None, "readable", f"row group {g}: {type(e).__name__}: {e}"))
-            row0 += pf.metadata.row_group(g).num_rows
+            row0 += group_pairs[g]
             continue
         if table.num_rows == 0:  # a shard whose every pair failed is valid and empty
             continue
-        cols = table_to_arrays(table)
+        bad = _check_targets(table)
+        if bad:
+            problems += [Problem(name, row0, None, "targets", f"row group {g}: {msg}") for msg in bad]
+            row0 += group_pairs[g]
+            continue
+        cols = table_to_arrays(table, table.schema.names)  # the stored fields (nothing derived to check)
         found = _check_fixed(cols, point_dtype, n_points) + _check_joint_finite(cols) + _check_joints(cols, point_dtype)
         for r, col, check, msg in sorted(found, key=lambda t: (t[0], t[1], t[2])):
             problems.append(Problem(name, row0 + r, col, check, msg))
-        for r in range(table.num_rows):
+        for r in range(len(cols["pair_id"])):
             if split is not None and cols["split"][r] != split:
                 problems.append(Problem(name, row0 + r, "split", "split",
                                         f"{cols['split'][r]!r}, expected {split!r} (the index's split)"))
@@ -305,8 +304,21 @@ def validate_shard(path: str | Path, name: str | None = None, split: str | None 
                                             f"{pid!r} already in {s} row {rr}"))
                 else:
                     pair_ids[pid] = (name, row0 + r)
-        row0 += table.num_rows
+        row0 += len(cols["pair_id"])
     return problems
+
+
+def _check_targets(table: pa.Table) -> list[str]:
+    """The per-pair list columns of a row group of source rows: every source has a target, and
+    every such column the same number of them."""
+    counts = {f.name: target_counts(table.select([f.name])) for f in table.schema if field_per(f) == "pair"}
+    ref = counts["pair_id"]
+    out = [f"source row {int(i)} has no target" for i in np.flatnonzero(ref == 0)]
+    for name, c in counts.items():
+        if not np.array_equal(c, ref):
+            i = int(np.flatnonzero(c != ref)[0])
+            out.append(f"column {name} lists {int(c[i])} targets in source row {i}, pair_id {int(ref[i])}")
+    return out
 
 
 # --- the folder -----------------------------------------------------------------------------
@@ -345,9 +357,9 @@ def _check_index(root: Path, jobs: int = 1) -> tuple[list[Problem], list[tuple[P
             pf = pq.ParquetFile(p)
         except Exception:
             pf = None  # reported as unreadable by the shard checks
-        if pf is not None and pf.metadata.num_rows != s["rows"]:
-            problems.append(Problem(s["path"], None, None, "index",
-                                    f"{pf.metadata.num_rows} rows, index.json says {s['rows']}"))
+        pairs = _pairs_in(pf)
+        if pairs is not None and pairs != s["rows"]:
+            problems.append(Problem(s["path"], None, None, "index", f"{pairs} pairs, index.json says {s['rows']}"))
         if pf is not None:
             problems += _check_provenance(s, pf.schema_arrow, index.get("params_hash"))
         listed.append((p, str(s["split"])))
@@ -368,6 +380,16 @@ def _check_index(root: Path, jobs: int = 1) -> tuple[list[Problem], list[tuple[P
             except Exception as e:
                 problems.append(Problem(str(index["failures"]), None, None, "failures", f"unreadable: {e}"))
     return problems, listed
+
+
+def _pairs_in(pf) -> int | None:
+    """Pairs in a shard from its footer; None when it cannot tell (reported by the shard checks)."""
+    if pf is None:
+        return None
+    try:
+        return sum(row_group_pairs(pf.metadata))
+    except ValueError:
+        return None
 
 
 def _check_provenance(entry: dict, schema: pa.Schema, params_hash: str | None) -> list[Problem]:
@@ -418,10 +440,25 @@ def cmd_validate(args) -> int:
 
 # --- a valid random record (tests, benchmarks) ------------------------------------------------
 
-def synthetic_record(pair_id: str, rng: np.random.Generator, n_points: int = 64, n_anchors: int = 16,
-                     n_completion: int = 8, n_joints: int = 5, split: str = "train") -> PairRecord:
-    """A random PairRecord that passes every check of this module (unit normals, rigid bone_rigid,
-    target_proj / target_bones computed from it, coordinates in the box): for tests and benchmarks."""
+def _source_of(pair_id: str) -> tuple[str, str, int | None, str | None]:
+    """(character, source motion, source frame or None, skinning or None) of a pair id
+    ``<character>|<motion>:<frame>|<target>|<skinning>...`` (what parses of it)."""
+    parts = pair_id.split("|")
+    motion, frame = "clip_a", None
+    if len(parts) > 1 and ":" in parts[1]:
+        m, f = parts[1].rsplit(":", 1)
+        if f.lstrip("-").isdigit():
+            motion, frame = m, int(f)
+    skin = parts[3] if len(parts) > 3 and parts[3] in SKINNING else None
+    return parts[0], motion, frame, skin
+
+
+def synthetic_records(pair_ids: list[str], rng: np.random.Generator, n_points: int = 64, n_anchors: int = 16,
+                      n_completion: int = 8, n_joints: int = 5, split: str = "train") -> list[PairRecord]:
+    """Random PairRecords of one source (its character, motion, frame and skinning parsed from the
+    first pair id where it can be) with one target each of ``pair_ids``, that pass every check of
+    this module (unit normals, rigid bone_rigid, target_proj / target_bones computed from it,
+    coordinates in the box), sharing the source's arrays as a build does: for tests and benchmarks."""
     n, a, c, k = n_points, n_anchors, n_completion, n_joints
     if a > n:
         raise ValueError(f"n_anchors={a} > n_points={n}: anchors index distinct points")
@@ -431,37 +468,47 @@ def synthetic_record(pair_id: str, rng: np.random.Generator, n_points: int = 64,
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
         return np.concatenate([rng.uniform(-0.9, 0.9, (m, 3)), nrm], 1).astype(np.float32)
 
-    q = rng.normal(size=(k, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    rigid = np.tile(np.eye(4), (k, 1, 1))  # (k, 4, 4)
-    rigid[:, :3, :3] = quat_to_matrix(q)
-    rigid[:, :3, 3] = rng.uniform(-0.1, 0.1, (k, 3))  # |t| <= 0.17
-    rigid = rigid.astype(np.float32)
-    R64 = rigid.astype(np.float64)
-    source_bone = rng.integers(0, k, n).astype(np.int32)
-    source_proj = rng.uniform(-0.45, 0.45, (n, 3)).astype(np.float32)  # |p| <= 0.78, |R p + t| <= 0.95
-    Mj = R64[source_bone]  # (n, 4, 4)
-    target_proj = np.einsum("nij,nj->ni", Mj[:, :3, :3], source_proj) + Mj[:, :3, 3]  # (n, 3)
+    def rotations(m: int) -> np.ndarray:  # (m, 3, 3)
+        q = rng.normal(size=(m, 4))
+        return quat_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))
+
+    character, motion, frame, skin = _source_of(pair_ids[0])
     source_bones = rng.uniform(-0.45, 0.45, (k, 2, 3)).astype(np.float32)  # (k, head/tail, 3)
-    target_bones = np.einsum("kij,ksj->ksi", R64[:, :3, :3], source_bones) + R64[:, None, :3, 3]  # (k, 2, 3)
-    parents = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, k)], np.int32)
-    s = rng.uniform(0.5, 2.0)
     to_asset = np.eye(4)
-    to_asset[:3, :3] = s * quat_to_matrix(q[0].astype(np.float64))
+    to_asset[:3, :3] = rng.uniform(0.5, 2.0) * rotations(1)[0]
     to_asset[:3, 3] = rng.normal(size=3)
-    return PairRecord(
-        pair_id=pair_id, split=split, character=pair_id.split("|")[0], source_motion="clip_a",
-        source_frame=int(rng.integers(0, 100)), target_motion="clip_b", target_frame=int(rng.integers(0, 100)),
-        skinning=str(rng.choice(SKINNING)),
-        source_points=points(n), source_bone=source_bone,
-        anchor_idx=rng.permutation(n)[:a].astype(np.int32),
-        source_proj=source_proj, target_proj=target_proj.astype(np.float32),
-        target_anchors=rng.uniform(-0.9, 0.9, (a, 3)).astype(np.float32),
-        target_points=points(n),
-        completion_anchors=rng.uniform(-0.9, 0.9, (c, 3)).astype(np.float32),
-        completion_dist=np.sort(rng.uniform(0.0, 0.5, c))[::-1].astype(np.float32),
-        bone_names=[f"joint_{j}" for j in range(k)], bone_parents=parents,
-        source_bones=source_bones.reshape(k, 6), target_bones=target_bones.reshape(k, 6).astype(np.float32),
-        bone_radius=rng.uniform(0.01, 0.1, k).astype(np.float32), bone_rigid=rigid, to_asset=to_asset,
-        wrap_faces=int(rng.integers(0, 10_000)),
+    shared = dict(
+        split=split, character=character, source_motion=motion,
+        source_frame=int(rng.integers(0, 100)) if frame is None else frame,
+        skinning=skin or str(rng.choice(SKINNING)), source_points=points(n),
+        source_bone=rng.integers(0, k, n).astype(np.int32), anchor_idx=rng.permutation(n)[:a].astype(np.int32),
+        source_proj=rng.uniform(-0.45, 0.45, (n, 3)).astype(np.float32),  # |p| <= 0.78, |R p + t| <= 0.95
+        bone_names=[f"joint_{j}" for j in range(k)],
+        bone_parents=np.array([-1] + [int(rng.integers(0, j)) for j in range(1, k)], np.int32),
+        source_bones=source_bones.reshape(k, 6), bone_radius=rng.uniform(0.01, 0.1, k).astype(np.float32),
+        to_asset=to_asset, wrap_faces=int(rng.integers(0, 10_000)),
     )
+    out = []
+    for pid in pair_ids:
+        rigid = np.tile(np.eye(4), (k, 1, 1))  # (k, 4, 4)
+        rigid[:, :3, :3] = rotations(k)
+        rigid[:, :3, 3] = rng.uniform(-0.1, 0.1, (k, 3))  # |t| <= 0.17
+        rigid = rigid.astype(np.float32)
+        R64 = rigid.astype(np.float64)
+        target_bones = np.einsum("kij,ksj->ksi", R64[:, :3, :3], source_bones) + R64[:, None, :3, 3]  # (k, 2, 3)
+        out.append(PairRecord(
+            pair_id=pid, **shared, target_motion="clip_b", target_frame=int(rng.integers(0, 100)),
+            target_proj=carry_projections(shared["source_proj"], rigid, shared["source_bone"]),
+            target_anchors=rng.uniform(-0.9, 0.9, (a, 3)).astype(np.float32),
+            target_points=points(n),
+            completion_anchors=rng.uniform(-0.9, 0.9, (c, 3)).astype(np.float32),
+            completion_dist=np.sort(rng.uniform(0.0, 0.5, c))[::-1].astype(np.float32),
+            target_bones=target_bones.reshape(k, 6).astype(np.float32), bone_rigid=rigid,
+        ))
+    return out
+
+
+def synthetic_record(pair_id: str, rng: np.random.Generator, n_points: int = 64, n_anchors: int = 16,
+                     n_completion: int = 8, n_joints: int = 5, split: str = "train") -> PairRecord:
+    """A random PairRecord that passes every check of this module: ``synthetic_records`` of one pair."""
+    return synthetic_records([pair_id], rng, n_points, n_anchors, n_completion, n_joints, split)[0]

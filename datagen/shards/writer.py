@@ -29,11 +29,12 @@ from typing import NamedTuple
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .schema import SCHEMA_VERSION, SchemaMeta, records_to_table
+from .schema import SCHEMA_VERSION, SchemaMeta, records_to_table, source_groups
 
-#: rows per Parquet row group: the unit of random access and of reader work splitting. At full
-#: size (2 MB per pair) 8 rows = ~16 MB decoded per group (see bench/reader.py).
-ROW_GROUP_ROWS = 8
+#: pairs per Parquet row group (whole sources; a source with more targets alone): the unit of
+#: random access and of reader work splitting. At full size 8 pairs of 4-target sources = ~10 MB
+#: decoded per group (see bench/reader.py).
+ROW_GROUP_PAIRS = 8
 ZSTD_LEVEL = 1
 MARKER_SUFFIX = ".done.json"
 INDEX_NAME = "index.json"
@@ -215,33 +216,46 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int, task_hash: str = "") -> ShardInfo:
-    """Write ``table`` with the shard encodings to ``path`` atomically; returns its ShardInfo."""
-    if not isinstance(row_group_rows, int) or row_group_rows < 1:
-        raise ValueError(f"row_group_rows={row_group_rows!r}: expected a positive integer")
+def _leaf_paths(typ: pa.DataType, name: str) -> tuple[str, pa.DataType]:
+    """The Parquet leaf column of an Arrow column (lists nest as ``<name>.list.element``) and its type."""
+    while pa.types.is_list(typ) or pa.types.is_fixed_size_list(typ):
+        name, typ = f"{name}.list.element", typ.value_type
+    return name, typ
+
+
+def _write_parquet_atomic(table: pa.Table, path: Path, groups: list[int], task_hash: str = "",
+                          rows: int | None = None) -> ShardInfo:
+    """Write ``table`` with the shard encodings to ``path`` atomically, in row groups of ``groups``
+    rows each (in order, summing to its rows); returns its ShardInfo (``rows``: what it counts,
+    default the table's rows)."""
+    if sum(groups) != table.num_rows or any(g < 1 for g in groups):
+        raise ValueError(f"row groups {groups}: expected positive sizes summing to {table.num_rows} rows")
     # byte stream split on float32/float64 leaves only: DuckDB cannot decode it on float16 (FLBA)
-    floats, nested, scalars = [], [], []
+    floats, scalars = [], []
     for field in table.schema:
-        typ = field.type
-        if pa.types.is_list(typ) or pa.types.is_fixed_size_list(typ):
-            nested.append(field.name)
-            if pa.types.is_floating(typ.value_type) and typ.value_type != pa.float16():
-                floats.append(f"{field.name}.list.element")  # the Parquet leaf column
-        else:
+        leaf, typ = _leaf_paths(field.type, field.name)
+        if pa.types.is_floating(typ) and typ != pa.float16():
+            floats.append(leaf)
+        if leaf == field.name:
             scalars.append(field.name)
-            if pa.types.is_floating(typ):
-                floats.append(field.name)
-    strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
+    strings = [_leaf_paths(f.type, f.name)[0] for f in table.schema if pa.types.is_string(_leaf_paths(f.type, f.name)[1])]
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_path(path)
     try:
         with _named(tmp):
-            pq.write_table(
-                table, tmp, row_group_size=row_group_rows, compression="zstd", compression_level=ZSTD_LEVEL,
+            with pq.ParquetWriter(
+                tmp, table.schema, compression="zstd", compression_level=ZSTD_LEVEL,
                 use_byte_stream_split=floats or False, use_dictionary=strings or False,
                 write_statistics=scalars or False,  # min/max of 200k-value lists cost footer bytes, help nobody
-            )
-            info = ShardInfo(table.num_rows, tmp.stat().st_size, sha256_file(tmp), path, task_hash)
+            ) as writer:
+                start = 0
+                for g in groups:
+                    writer.write_table(table.slice(start, g), row_group_size=g)
+                    start += g
+                if not groups:
+                    writer.write_table(table)
+            info = ShardInfo(table.num_rows if rows is None else rows, tmp.stat().st_size, sha256_file(tmp), path,
+                             task_hash)
             _commit(tmp, path)
             info = info._replace(identity=file_identity(path))
     finally:
@@ -249,16 +263,35 @@ def _write_parquet_atomic(table: pa.Table, path: Path, row_group_rows: int, task
     return info
 
 
+def row_groups(targets: list[int], pairs_per_group: int = ROW_GROUP_PAIRS) -> list[int]:
+    """Source rows per row group: consecutive sources while their targets fit ``pairs_per_group``
+    (at least one source per group). targets : targets of each source, in order."""
+    groups, pairs = [], 0
+    for t in targets:
+        if groups and pairs + t <= pairs_per_group:
+            groups[-1] += 1
+            pairs += t
+        else:
+            groups.append(1)
+            pairs = t
+    return groups
+
+
 def write_shard(records, path: str | os.PathLike, schema_meta: SchemaMeta,
-                row_group_rows: int = ROW_GROUP_ROWS) -> ShardInfo:
-    """Write ``records`` (PairRecords, in order) as one shard at ``path``, atomically.
+                pairs_per_group: int = ROW_GROUP_PAIRS) -> ShardInfo:
+    """Write ``records`` (PairRecords, each source's consecutive, in order) as one shard at ``path``
+    (one row per source, row groups of at most ``pairs_per_group`` pairs), atomically.
 
     ``schema_meta`` gives the sizes, point dtype, manifest and task hashes. Raises ValueError (naming
     pair and field) on a record of the wrong shape; then nothing is written and an existing
-    ``path`` is left untouched.
+    ``path`` is left untouched. ``ShardInfo.rows`` counts pairs.
     """
+    if not isinstance(pairs_per_group, int) or pairs_per_group < 1:
+        raise ValueError(f"pairs_per_group={pairs_per_group!r}: expected a positive integer")
+    records = list(records)
     table = records_to_table(records, schema_meta.schema())
-    return _write_parquet_atomic(table, Path(path), row_group_rows, schema_meta.task_hash)
+    groups = row_groups([b - a for a, b in source_groups(records)], pairs_per_group)
+    return _write_parquet_atomic(table, Path(path), groups, schema_meta.task_hash, rows=len(records))
 
 
 # --- completion markers -------------------------------------------------------------------
@@ -351,7 +384,7 @@ def write_failures(path: str | os.PathLike, rows) -> ShardInfo:
             raise ValueError(f"failure row {i}: missing keys {missing}, expected {names}")
     cols = [pa.array([str(r[k]) for r in rows], pa.string()) for k in names]
     table = pa.Table.from_arrays(cols, schema=FAILURES_SCHEMA)
-    return _write_parquet_atomic(table, Path(path), row_group_rows=max(1, len(rows)))
+    return _write_parquet_atomic(table, Path(path), [len(rows)] if rows else [])
 
 
 def write_index(out_dir: str | os.PathLike, shards_by_split: dict, failures_path: str | os.PathLike | None = None,
