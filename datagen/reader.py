@@ -503,7 +503,7 @@ def _batch(pairs: list[dict], cast: dict) -> dict:
             first = np.asarray(vals[0])
             dst = np.empty((len(vals), *first.shape), cast.get(first.dtype, first.dtype))
             for i, v in enumerate(vals):
-                worker_shm.copy_into(dst[i], np.asarray(v))
+                worker_shm.copy_into(dst[i, ...], np.asarray(v))
             res[key] = torch.from_numpy(dst)
         else:
             res[key] = [_own_value(v, cast) for v in vals]

@@ -225,6 +225,27 @@ def test_collate_with_workers(shards32):
         collate([])
 
 
+@pytest.mark.parametrize("workers", [0, 2])
+@pytest.mark.parametrize("storage", ["float32", "float16"])
+def test_dataset_batches_equal_collate_of_its_samples(shards32, shards16, workers, storage):
+    """``PairDataset(batch_size=B)`` gives the batches ``collate`` makes of the same samples,
+    every column (scalars, joint fields, names, derived ``target_proj``), in and out of workers."""
+    root, _ = shards32 if storage == "float32" else shards16
+    batched = PairDataset(root, split="train", seed=4, batch_size=3)
+    plain = PairDataset(root, split="train", seed=4)
+    got = list(DataLoader(batched, batch_size=None, num_workers=workers))
+    want = list(DataLoader(plain, batch_size=3, num_workers=workers, collate_fn=collate))
+    assert len(got) == len(want) and set(got[0]) == set(want[0]) == set(plain.columns)
+    for g, w in zip(got, want):
+        for key in w:
+            if isinstance(w[key], torch.Tensor):
+                assert g[key].dtype == w[key].dtype and torch.equal(g[key], w[key]), key
+            elif w[key] and isinstance(w[key][0], torch.Tensor):
+                assert all(torch.equal(a, b) for a, b in zip(g[key], w[key])), key
+            else:
+                assert g[key] == w[key], key
+
+
 def test_splits(shards32):
     root, ids = shards32
     assert sorted(_ids(PairDataset(root, columns=["pair_id"]))) == sorted(ids["train"] + ids["test"])

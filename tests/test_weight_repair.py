@@ -157,3 +157,27 @@ def test_clean_weights_drops_nonfinite_and_negative_entries():
         clean_weights(j, w, v, n_joints=3, strict=True, path="x.glb")
     with pytest.raises(SkinError, match="no vertex carries any skin weight"):  # nothing left to fill from
         clean_weights(j[:1], np.full((1, 3), np.nan), v[:1], n_joints=3, path="x.glb")
+
+
+def test_plan_and_card_name_the_repairs(poked, tmp_path, capsys, monkeypatch):
+    """The card lists the repaired character with its counts; ``plan`` (which loads nothing)
+    says it once the facts are known, and counts it as not checked before."""
+    from types import SimpleNamespace
+
+    from datagen.shards.card import _warnings_section
+
+    monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))  # nothing known of the file yet
+    path = poked[0]
+    m = tmp_path / "m.toml"
+    m.write_text(f'[dataset]\nname = "w"\nseed = 0\n[characters]\nglobs = ["{path}"]\n[motions]\nprocedural = true\n')
+    assert main(["plan", str(m)]) == 0
+    assert "1 character(s) not checked yet" in capsys.readouterr().out
+    text = (f"{4 * FULL_NAN + PARTIAL_NAN} NaN / inf / negative weights dropped, {PARTIAL_NAN} rows renormalized, "
+            f"{FULL_NAN} rows filled from the nearest weighted vertex")
+    plan = SimpleNamespace(characters={"c": str(path)}, motions={},
+                           manifest=SimpleNamespace(characters={"strict_weights": False}))
+    assert _warnings_section(plan, None) == ["## Warnings", "", f"- character `c` (`{path.name}`): skin weights "
+                                             f"repaired: {text}", ""]
+    assert main(["plan", str(m)]) == 0
+    out = capsys.readouterr().out
+    assert f"repaired: character {path.name} ({path}): {text}" in out and "not checked yet" not in out

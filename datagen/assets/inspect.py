@@ -39,7 +39,7 @@ from .retarget import HumanoidRest, character_rests, humanoid_labels, motion_res
 HUMANOID_HEIGHT_M = (0.5, 2.6)
 #: the labels ``humanoid_height`` needs placed to call a skeleton a humanoid
 HUMANOID_NEEDS = ("hips", "head", "l_thigh", "r_thigh")
-HEIGHT_KIND = "heights"  # machine cache kind of ``character_height`` (and FBX statements)
+FACTS_KIND = "facts"  # machine cache kind of ``character_facts`` (and FBX statements)
 
 UNLABELLED_SHOWN = 12  # unlabelled joints named in the text (``--json`` lists them all)
 
@@ -81,9 +81,12 @@ def height_warning(path, height: float | None) -> str | None:
             "check the file's units (unit metadata, armature scale)")
 
 
-def _height_key(path: str, strict: bool) -> str | None:
-    """The machine-cache key of ``path``'s height; None for files whose bytes are not all in the
-    file (a .gltf, or a .glb naming other files): those are not cached."""
+REPAIRS = ("entries_dropped", "rows_renormalized", "rows_filled")  # ``Character.weight_repairs``
+
+
+def _facts_key(path: str, strict: bool) -> str | None:
+    """The machine-cache key of ``path``'s facts (``character_facts``); None for files whose
+    bytes are not all in the file (a .gltf, or a .glb naming other files): those are not cached."""
     from .. import cache
     from ..fingerprint import fingerprint
     from .loader import READER_LIBRARIES, READER_MODULES, _names_other_files
@@ -92,61 +95,92 @@ def _height_key(path: str, strict: bool) -> str | None:
     ext = Path(path).suffix.lower()
     if ext == ".gltf" or (ext in (".glb", ".vrm") and _names_other_files(path)):
         return None
-    return cache.make_key("humanoid-height", cache.file_digest(path), bool(strict),
+    return cache.make_key("character-facts", cache.file_digest(path), bool(strict),
                           fingerprint(*READER_MODULES, *MAP_MODULES, "datagen.assets.inspect"),
                           cache.versions(*READER_LIBRARIES))
 
 
-def _height_entry(h: float | None) -> dict:
-    return {"height_m": np.float64(math.nan if h is None else h)}
+def _facts(c) -> dict:
+    """What the card and ``plan`` say of a loaded character: its humanoid height (None: not a
+    humanoid) and its skin repairs (``Character.weight_repairs``)."""
+    return {"height_m": humanoid_height(c), "weight_repairs": c.weight_repairs}
 
 
-def character_height(path: str | os.PathLike, strict: bool = False, load: bool = True):
-    """``humanoid_height`` of the character file ``path`` (None: no humanoid), through the
-    machine's cache (kind ``HEIGHT_KIND``, keyed by the file's bytes and the code), where
-    ``inspect`` and a miss here store it. ``load=False``: the cached height only, ``...``
-    (Ellipsis) when it is not known yet (nothing is loaded)."""
+def _entry(facts: dict) -> dict:
+    h = facts["height_m"]
+    return {"height_m": np.float64(math.nan if h is None else h),
+            "repairs": np.array([facts["weight_repairs"][k] for k in REPAIRS], np.int64)}
+
+
+def _from_entry(entry: dict) -> dict:
+    h = float(entry["height_m"])
+    return {"height_m": None if math.isnan(h) else h,
+            "weight_repairs": dict(zip(REPAIRS, map(int, entry["repairs"])))}
+
+
+_SPEC = {"height_m": ("f", ()), "repairs": ("i", (len(REPAIRS),))}
+
+
+def store_facts(path: str | os.PathLike, c, strict: bool = False) -> None:
+    """Cache the facts of ``c``, the character just loaded from ``path`` (what ``plan`` reads)."""
+    from .. import cache
+
+    key = _facts_key(os.fspath(path), strict)
+    if key is not None:
+        cache.store(FACTS_KIND, key, _entry(_facts(c)))
+
+
+def character_facts(path: str | os.PathLike, strict: bool = False, load: bool = True):
+    """{height_m, weight_repairs} of the character file ``path`` (``_facts``), through the
+    machine's cache (kind ``FACTS_KIND``, keyed by the file's bytes and the code), where
+    ``inspect`` and a miss here store them. ``load=False``: the cached facts only, ``...``
+    (Ellipsis) when they are not known yet (nothing is loaded)."""
     from .. import cache
 
     path = os.fspath(path)
-    key = _height_key(path, strict)
+    key = _facts_key(path, strict)
     if key is None:
-        return humanoid_height(load_character(path, strict=strict)) if load else ...
+        return _facts(load_character(path, strict=strict)) if load else ...
     if not load:
-        entry = cache.load(HEIGHT_KIND, key)
-        if entry is None or entry.keys() != {"height_m"}:
-            return ...
-        h = float(entry["height_m"])
-        return None if math.isnan(h) else h
-
-    def build():
-        return _height_entry(humanoid_height(load_character(path, strict=strict, cache=True)))
-
-    h = float(cache.fetch(HEIGHT_KIND, key, build, {"height_m": ("f", ())})["height_m"])
-    return None if math.isnan(h) else h
+        entry = cache.load(FACTS_KIND, key)
+        return _from_entry(entry) if entry is not None and cache.conforms(entry, _SPEC) else ...
+    entry = cache.fetch(FACTS_KIND, key, lambda: _entry(_facts(load_character(path, strict=strict, cache=True))),
+                        _SPEC)
+    return _from_entry(entry)
 
 
-def height_warnings(characters: dict[str, str], skip_under: Path | None = None, strict: bool = False,
-                    load: bool = True) -> tuple[list[tuple[str, str, float]], int]:
-    """((id, path, height in meters) of each character of ``characters`` {id: path} that is a
-    humanoid outside ``HUMANOID_HEIGHT_M`` (``character_height``), in id order; how many
-    heights are not known yet (``load=False``: only cached heights are used, nothing loaded)).
-    Files under ``skip_under`` (the procedural assets, generated in range) and files that cannot
-    be loaded (the build reports those per pair) are left out."""
-    out, unknown = [], 0
+def input_warnings(characters: dict[str, str], skip_under: Path | None = None, strict: bool = False,
+                   load: bool = True) -> tuple[list[tuple[str, str, float]], list[tuple[str, str, dict]], int]:
+    """What to warn of the characters ``characters`` {id: path}, in id order (``character_facts``):
+    (id, path, height in meters) of each humanoid outside ``HUMANOID_HEIGHT_M``; (id, path,
+    weight repairs) of each whose skin weights were repaired; how many are not known yet
+    (``load=False``: only cached facts are used, nothing loaded). Files under ``skip_under`` (the
+    procedural assets, generated in range) and files that cannot be loaded (the build reports
+    those per pair) are left out."""
+    heights, repairs, unknown = [], [], 0
     root = None if skip_under is None else Path(skip_under).resolve()
     for ident, path in sorted(characters.items()):
         if root is not None and Path(path).resolve().is_relative_to(root):
             continue
         try:
-            h = character_height(path, strict=strict, load=load)
+            facts = character_facts(path, strict=strict, load=load)
         except Exception:  # noqa: BLE001 - unreadable: the build records it per pair
             continue
-        if h is ...:
+        if facts is ...:
             unknown += 1
-        elif height_warning(path, h):
-            out.append((ident, path, h))
-    return out, unknown
+            continue
+        if height_warning(path, facts["height_m"]):
+            heights.append((ident, path, facts["height_m"]))
+        if any(facts["weight_repairs"].values()):
+            repairs.append((ident, path, facts["weight_repairs"]))
+    return heights, repairs, unknown
+
+
+def repair_text(repairs: dict) -> str:
+    """``Character.weight_repairs`` in words."""
+    return (f"{repairs['entries_dropped']} NaN / inf / negative weights dropped, "
+            f"{repairs['rows_renormalized']} rows renormalized, {repairs['rows_filled']} rows filled from the "
+            "nearest weighted vertex")
 
 
 def asset_statements(path: str | os.PathLike) -> list[str]:
@@ -172,14 +206,14 @@ def asset_statements(path: str | os.PathLike) -> list[str]:
 
 
 def _cached_fbx_statements(path: str) -> list[str]:
-    """``fbx_statements`` through the machine's cache (kind ``HEIGHT_KIND``, keyed by the file's
+    """``fbx_statements`` through the machine's cache (kind ``FACTS_KIND``, keyed by the file's
     bytes, this code and ufbx's version): a card of many FBX files starts no child per file twice."""
     from .. import cache
     from ..fingerprint import fingerprint
 
     key = cache.make_key("fbx-statements", cache.file_digest(path),
                          fingerprint("datagen.assets.inspect", "datagen.assets.fbx"), cache.versions("ufbx"))
-    got = cache.fetch(HEIGHT_KIND, key, lambda: {"lines": np.frombuffer(
+    got = cache.fetch(FACTS_KIND, key, lambda: {"lines": np.frombuffer(
         json.dumps(fbx_statements(path)).encode("utf-8"), dtype=np.uint8)}, {"lines": ("u", (None,))})
     return [str(x) for x in json.loads(bytes(got["lines"]).decode("utf-8"))]
 
@@ -245,11 +279,7 @@ def describe_character(path: str) -> dict:
     hidden = bind_hidden_faces(c.vertices, c.faces) if len(c.faces) else np.zeros(0, dtype=bool)
     used = np.unique(c.skin_joints[c.skin_weights > 0])
     height = humanoid_height(c)
-    key = _height_key(os.fspath(path), False)
-    if key is not None:  # what ``plan`` reads (it loads no character)
-        from .. import cache
-
-        cache.store(HEIGHT_KIND, key, _height_entry(height))
+    store_facts(path, c)  # what ``plan`` reads (it loads no character)
     return {
         "kind": "character",
         "path": os.fspath(path),
@@ -442,9 +472,7 @@ def _text(d: dict) -> str:
         f"raw weight sums [{r.get('weights_weight_sum_min', 0):.4g}, {r.get('weights_weight_sum_max', 0):.4g}]",
         f"  weight fixes: {r.get('weights_rows_off_1pct', 0)} rows off by > 1 %, "
         f"{r.get('weights_rows_zero_filled', 0)} zero rows filled, {r.get('weights_rows_truncated', 0)} rows truncated",
-        f"  weight repairs: {d['weight_repairs']['entries_dropped']} NaN / inf / negative weights dropped, "
-        f"{d['weight_repairs']['rows_renormalized']} rows renormalized, "
-        f"{d['weight_repairs']['rows_filled']} rows filled from the nearest weighted vertex",
+        f"  weight repairs: {repair_text(d['weight_repairs'])}",
         f"  bind vs scene-graph rest: {d['bind_vs_scene_rest']:.3g} (0 = the rest is the bind pose)",
         f"  units: {d['unit_meters']:g} m per unit, up {d['up_axis']}, bbox {np.round(d['bbox_min'], 4).tolist()} .. "
         f"{np.round(d['bbox_max'], 4).tolist()}",

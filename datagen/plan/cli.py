@@ -1,7 +1,7 @@
 """``datagen plan MANIFEST [--list FILE.parquet]``: what a build would produce, nothing built.
 
-Prints the inputs (with a warning for each humanoid character whose known height is off, as
-``inspect`` warns: ``height_warning_lines``), pairs, sources and shards per split, the bytes that
+Prints the inputs (with a line for each character whose known height is off or whose skin
+weights were repaired, as ``inspect`` says: ``input_warning_lines``), pairs, sources and shards per split, the bytes that
 will land (the shard schema's columns at the compression ``constants.STORED_FRACTION`` measured
 on real shards) and the core-hours (``constants.COST_*``). ``--list`` writes every planned pair (pair_id, split,
 shard, character, source and target clip and frame, target index) as one Parquet table.
@@ -65,22 +65,25 @@ def check_inputs(plan: Plan) -> None:
         raise ConfigError(f"no input: found no {' and no '.join(missing)} ({why})")
 
 
-def height_warning_lines(plan: Plan) -> list[str]:
+def input_warning_lines(plan: Plan) -> list[str]:
     """One warning per character of the plan that is a humanoid outside
-    ``assets.inspect.HUMANOID_HEIGHT_M`` as loaded (units off), naming its id, file and height.
-    The plan loads no character (its cost follows the pairs, not the collection): the heights
-    are those the machine's cache knows (``inspect``, a build's card), and a line counts the
-    characters whose height is not known yet. Procedural characters are generated in range."""
-    from ..assets.inspect import HUMANOID_HEIGHT_M, height_warnings
+    ``assets.inspect.HUMANOID_HEIGHT_M`` as loaded (units off), naming its id, file and height,
+    and one per character whose skin weights were repaired. The plan loads no character (its
+    cost follows the pairs, not the collection): the facts are those the machine's cache knows
+    (``inspect``, a build's card), and a line counts the characters not checked yet. Procedural
+    characters are generated in range."""
+    from ..assets.inspect import HUMANOID_HEIGHT_M, input_warnings, repair_text
     from .collect import procedural_dir
 
     lo, hi = HUMANOID_HEIGHT_M
-    found, unknown = height_warnings(plan.characters, procedural_dir(plan.manifest),
-                                     plan.manifest.characters["strict_weights"], load=False)
+    heights, repairs, unknown = input_warnings(plan.characters, procedural_dir(plan.manifest),
+                                               plan.manifest.characters["strict_weights"], load=False)
     lines = [f"warning: character {ident} ({path}) is a humanoid {h:.3g} m tall as loaded, outside {lo:g}-{hi:g} m; "
-             "check its units (unit metadata, armature scale)" for ident, path, h in found]
+             "check its units (unit metadata, armature scale)" for ident, path, h in heights]
+    lines += [f"repaired: character {ident} ({path}): {repair_text(r)}" for ident, path, r in repairs]
     if unknown:
-        lines.append(f"heights of {unknown} character(s) not checked yet: `datagen inspect` or a build's card checks them")
+        lines.append(f"{unknown} character(s) not checked yet (height, skin weights): `datagen inspect` or a "
+                     "build's card checks them")
     return lines
 
 
@@ -131,7 +134,7 @@ def cmd_plan(args) -> int:
     print(f"  characters: {len(plan.characters)}   motions: {len(plan.motions)}{own}")
     for ident, reason in plan.input_errors.items():
         print(f"  unreadable input {ident}: {reason}")
-    for line in height_warning_lines(plan):
+    for line in input_warning_lines(plan):
         print(f"  {line}")
     per_pair = estimate_pair_bytes(m.geometry)
     total = total_bytes = n_sources = n_eval = 0

@@ -236,16 +236,19 @@ def _assets_section(plan, procedural_root: Path | None) -> list[str]:
 
 def _warnings_section(plan, procedural_root: Path | None) -> list[str]:
     """"## Warnings": each humanoid character whose height as loaded is outside
-    ``inspect.HUMANOID_HEIGHT_M`` (its units are off), naming its file and height; [] for none."""
-    from ..assets.inspect import HUMANOID_HEIGHT_M, height_warnings
+    ``inspect.HUMANOID_HEIGHT_M`` (its units are off), naming its file and height, and each
+    character whose skin weights were repaired, with the counts; [] for none."""
+    from ..assets.inspect import HUMANOID_HEIGHT_M, input_warnings, repair_text
 
     lo, hi = HUMANOID_HEIGHT_M
-    found, _ = height_warnings(plan.characters, procedural_root, plan.manifest.characters["strict_weights"])
-    if not found:
+    heights, repairs, _ = input_warnings(plan.characters, procedural_root, plan.manifest.characters["strict_weights"])
+    if not heights and not repairs:
         return []
     return ["## Warnings", ""] + [
         f"- character `{ident}` (`{Path(path).name}`): a humanoid {h:.3g} m tall as loaded, outside "
-        f"{lo:g}-{hi:g} m; check its units (unit metadata, armature scale)" for ident, path, h in found] + [""]
+        f"{lo:g}-{hi:g} m; check its units (unit metadata, armature scale)" for ident, path, h in heights] + [
+        f"- character `{ident}` (`{Path(path).name}`): skin weights repaired: {repair_text(r)}"
+        for ident, path, r in repairs] + [""]
 
 
 def _fields_section(schema: pa.Schema | None) -> list[str]:
