@@ -72,7 +72,7 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from . import worker_shm
 from .record import FIELDS
-from .shards.schema import (DERIVED, SCHEMA_VERSION, row_group_pairs, schema_metadata, schema_version_message,
+from .shards.schema import (SCHEMA_VERSION, pair_fields, row_group_pairs, schema_metadata, schema_version_message,
                             stored_columns, table_pairs)
 from .shards.writer import INDEX_NAME, read_index, shard_files
 
@@ -156,8 +156,7 @@ class _Shards:
                 schema = md.schema.to_arrow_schema()
                 _check_version(p, schema)
             self.units += [(i, g, n) for g, n in enumerate(row_group_pairs(md)) if n > 0]
-        stored = schema.names
-        names = [n for n in FIELDS if n in stored or (n in DERIVED and all(d in stored for d in DERIVED[n][0]))]
+        names = pair_fields(schema.names)
         if columns is None:
             columns = names
         else:
@@ -204,8 +203,8 @@ class _Shards:
         return self.rows(self.read_table(u), start, stop)
 
     def iter_segments(self, segments: list[tuple[int, int, int]], on_error: str = "raise"):
-        """The samples of each segment in turn (one list per segment, in file order, each sample
-        owning its memory). Without DataLoader workers, READ_AHEAD row groups are decoded by
+        """The pairs of each segment in turn (one list per segment, in file order, read-only views
+        of the decoded row group, ``rows``). Without DataLoader workers, READ_AHEAD row groups are decoded by
         background threads (Arrow releases the GIL) while the current one is converted and
         consumed: two groups in flight keep both Arrow threads busy where one 8-row group alone
         leaves them idle at its end. ``on_error="skip"``: undecodable segments are skipped (one
@@ -365,13 +364,14 @@ class PairDataset(IterableDataset):
         lo, hi = (r * (total // w), (r + 1) * (total // w)) if self.drop_last else (r * total // w, (r + 1) * total // w)
         return order, starts, lo, hi
 
-    def worker_rows(self, worker: int = 0, workers: int = 1) -> tuple[int, int]:
+    def worker_rows(self, worker: int = 0, workers: int = 1, rank_rows: tuple[int, int] | None = None
+                    ) -> tuple[int, int]:
         """The rows ``[lo, hi)`` of the epoch's order that DataLoader worker ``worker`` of
-        ``workers`` of this rank reads: a contiguous share of its rank's rows whose size depends
-        only on the rank's row count (the same on every rank with ``drop_last``), in whole
-        batches of ``batch_size`` when the dataset batches (the last worker takes the partial
-        batch at the rank's end, when there is one)."""
-        _, _, lo, hi = self.rank_rows()
+        ``workers`` of this rank reads: a contiguous share of its rank's rows (``rank_rows``,
+        default from ``rank_rows()``) whose size depends only on the rank's row count (the same
+        on every rank with ``drop_last``), in whole batches of ``batch_size`` when the dataset
+        batches (the last worker takes the partial batch at the rank's end, when there is one)."""
+        lo, hi = self.rank_rows()[2:] if rank_rows is None else rank_rows
         n, b = hi - lo, self.batch_size or 1
         full = n // b  # whole batches of the rank
         cut = [lo + (i * full // workers) * b for i in range(workers)] + [hi]
@@ -380,8 +380,8 @@ class PairDataset(IterableDataset):
     def segments_for(self, worker: int = 0, workers: int = 1) -> list[tuple[int, int, int]]:
         """What DataLoader worker ``worker`` of ``workers`` of this rank reads this epoch, in
         order: (row-group unit, first pair, end pair) segments of its rows (``worker_rows``)."""
-        order, starts, _, _ = self.rank_rows()
-        lo, hi = self.worker_rows(worker, workers)
+        order, starts, rank_lo, rank_hi = self.rank_rows()
+        lo, hi = self.worker_rows(worker, workers, (rank_lo, rank_hi))
         first = int(np.searchsorted(starts, lo, side="right")) - 1
         segs = []
         for i in range(max(first, 0), len(order)):

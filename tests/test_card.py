@@ -10,7 +10,6 @@ import pytest
 import yaml
 
 from datagen.cli import main as cli
-from datagen.shards.card import licence_files
 from datagen.shards.schema import SCHEMA_VERSION, duckdb_pairs_sql, pair_columns
 from datagen.shards.writer import FAILURES_PATH
 
@@ -69,12 +68,6 @@ def test_datasets_polars_duckdb_read_every_row(built, tmp_path, monkeypatch):
     sql = duckdb_pairs_sql(f"{out}/*/*.parquet")
     assert duckdb_pairs_sql("OUT/*/*.parquet") in text  # the card's DuckDB one-liner
     assert duckdb.sql(f"SELECT count(*), count(DISTINCT pair_id) FROM ({sql})").fetchall()[0] == (total, total)
-
-
-def test_licence_files_next_to_an_asset(tmp_path):
-    for name in ("Fox.glb", "LICENSE-Fox.txt", "LICENSE-other.txt", "COPYING", "readme.txt"):
-        (tmp_path / name).write_text("x")
-    assert licence_files(tmp_path / "Fox.glb") == ["LICENSE-Fox.txt", "COPYING", "LICENSE-other.txt"]
 
 
 # --- licences per asset, height warnings ---------------------------------------------------------------

@@ -41,6 +41,7 @@ from datagen.errors import AssetError, AssetFormatError, UnsupportedAssetError
 from datagen.geometry.transforms import trs_to_matrix
 
 from conftest import realdata_file
+from test_gltf import node_world
 
 try:  # a runtime dependency; the Draco tests skip without it
     import DracoPy
@@ -85,21 +86,14 @@ def plain(doc: dict, binchunk: bytes, ai: int) -> np.ndarray:
     return np.ndarray((a["count"], nc), dt, binchunk, off, (stride, dt.itemsize)).copy()
 
 
-def node_world(doc: dict) -> list[np.ndarray]:
-    nodes = doc["nodes"]
-    parent = {c: i for i, nd in enumerate(nodes) for c in nd.get("children", [])}
-
-    def local(nd):
-        if "matrix" in nd:
-            return np.array(nd["matrix"], float).reshape(4, 4).T
-        x, y, z, w = nd.get("rotation", [0, 0, 0, 1])
-        q = np.array([w, x, y, z], float)
-        return trs_to_matrix(np.array(nd.get("translation", [0, 0, 0]), float), q / np.linalg.norm(q),
-                             np.array(nd.get("scale", [1, 1, 1]), float))
-
-    def world(i):
-        return local(nodes[i]) if i not in parent else world(parent[i]) @ local(nodes[i])
-    return [world(i) for i in range(len(nodes))]
+def _peak_bytes(fn) -> int:
+    """Peak bytes Python allocated while ``fn()`` ran (tracemalloc)."""
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
 
 
 class Rewrite:
@@ -829,13 +823,7 @@ def test_draco_hostile(compressed, tmp_path):
     _fails(tmp_path, doc, b, prim, "JOINTS_0 decodes to uint")
     doc = copy.deepcopy(base)  # a huge claim is refused before anything is decoded or allocated
     doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]["count"] = 10 ** 9
-    tracemalloc.start()
-    try:
-        _fails(tmp_path, doc, b, prim, "at most")
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert peak < 16 << 20, peak
+    assert _peak_bytes(lambda: _fails(tmp_path, doc, b, prim, "at most")) < 16 << 20
 
 
 @needs_meshopt
@@ -881,13 +869,7 @@ def test_meshopt_hostile(compressed, tmp_path):
         doc, view, ext = case()
         ext["count"], ext["byteStride"], view["byteLength"] = count, stride, count * stride
         view.pop("byteStride")
-        tracemalloc.start()
-        try:
-            _fails(tmp_path, doc, b, prim, "at most")
-            peak = tracemalloc.get_traced_memory()[1]
-        finally:
-            tracemalloc.stop()
-        assert peak < 16 << 20, peak
+        assert _peak_bytes(lambda: _fails(tmp_path, doc, b, prim, "at most")) < 16 << 20
     doc, view, ext = case()  # a big count within the limit, in a stream far too short for it
     ext["count"], view["byteLength"] = 2 ** 20, 2 ** 20 * 12
     _fails(tmp_path, doc, b, prim, "cannot hold")

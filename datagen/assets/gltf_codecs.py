@@ -254,6 +254,18 @@ def _varint(data: bytes, p: int, end: int) -> tuple[int, int]:
     return v & 0xFFFFFFFF, p
 
 
+def _check_stream(data: bytes, items: int, what: str, header: int, tail: int) -> int:
+    """The end of an index stream's data section (the ``tail`` bytes after it are its table),
+    CodecError when ``data`` is too short for ``items`` one-byte-at-least codes or its header is
+    not ``header``."""
+    n = len(data)
+    if n < 1 + items + tail:
+        raise CodecError(f"{n} bytes cannot hold {items} {what} (at least {1 + items + tail})")
+    if data[0] != header:
+        raise CodecError(f"{what} stream header is {data[0]:#04x}; expected {header:#04x}")
+    return n - tail
+
+
 def decode_index_buffer(data: bytes, count: int) -> np.ndarray:
     """Mode TRIANGLES (header ``0xe1``) -> indices : (count,) uint32, ``count`` a multiple of 3.
 
@@ -263,12 +275,7 @@ def decode_index_buffer(data: bytes, count: int) -> np.ndarray:
     if count % 3:
         raise CodecError(f"index count {count}; expected a multiple of 3 for TRIANGLES")
     tri = count // 3
-    n = len(data)
-    if n < 1 + tri + _TRIANGLE_TAIL:
-        raise CodecError(f"{n} bytes cannot hold {tri} triangles (at least {1 + tri + _TRIANGLE_TAIL})")
-    if data[0] != _TRIANGLE_HEADER:
-        raise CodecError(f"triangle stream header is {data[0]:#04x}; expected 0xe1")
-    end = n - _TRIANGLE_TAIL
+    end = _check_stream(data, tri, "triangles", _TRIANGLE_HEADER, _TRIANGLE_TAIL)
     aux = data[end:]
     edges = [(0xFFFFFFFF, 0xFFFFFFFF)] * 16  # FIFOs: entry (offset - 1 - i) & 15 is the i-th most recent
     verts = [0xFFFFFFFF] * 16
@@ -357,12 +364,7 @@ def decode_index_sequence(data: bytes, count: int) -> np.ndarray:
 
     Each index is a varint: bit 0 picks one of two baselines, the rest a zigzag delta from it.
     """
-    n = len(data)
-    if n < 1 + count + _SEQUENCE_TAIL:
-        raise CodecError(f"{n} bytes cannot hold {count} indices (at least {1 + count + _SEQUENCE_TAIL})")
-    if data[0] != _SEQUENCE_HEADER:
-        raise CodecError(f"index stream header is {data[0]:#04x}; expected 0xd1")
-    end = n - _SEQUENCE_TAIL
+    end = _check_stream(data, count, "indices", _SEQUENCE_HEADER, _SEQUENCE_TAIL)
     base = [0, 0]
     out = array("I", [0]) * count
     p = 1

@@ -187,35 +187,39 @@ def asset_statements(path: str | os.PathLike) -> list[str]:
     """What an asset file states about its licence and authorship, as lines: glTF / VRM / VRMA
     ``asset.copyright`` and VRM ``meta`` (``vrm.licence_statements``); FBX copyright / author
     properties and ``Original|ApplicationName`` (``fbx_statements``); [] for BVH files, files
-    that state nothing and files that cannot be read."""
+    that state nothing and files that cannot be read. Through the machine's cache (kind
+    ``FACTS_KIND``, keyed by the file's bytes, this code and ufbx's version): a card rewritten
+    over the same collection reads no asset again (a .gltf, JSON text, is read each time)."""
+    from .. import cache
+    from ..fingerprint import fingerprint
+
+    path = os.fspath(path)
+    ext = Path(path).suffix.lower()
+    if ext not in (".glb", ".gltf", ".vrm", ".vrma", ".fbx"):
+        return []
+    try:
+        if ext == ".gltf":
+            return _statements(path, ext)
+        key = cache.make_key("statements", cache.file_digest(path),
+                             fingerprint("datagen.assets.inspect", "datagen.assets.fbx", "datagen.assets.gltf",
+                                         "datagen.assets.vrm"), cache.versions("ufbx"))
+        got = cache.fetch(FACTS_KIND, key, lambda: {"lines": np.frombuffer(
+            json.dumps(_statements(path, ext)).encode("utf-8"), dtype=np.uint8)}, {"lines": ("u", (None,))})
+        return [str(x) for x in json.loads(bytes(got["lines"]).decode("utf-8"))]
+    except (AssetError, OSError, TypeError, AttributeError, ValueError):
+        return []
+
+
+def _statements(path: str, ext: str) -> list[str]:
+    """``asset_statements`` of one file, read now."""
     from .gltf import parse_container
     from .readers import read_asset
     from .vrm import licence_statements
 
-    path = os.fspath(path)
-    ext = Path(path).suffix.lower()
-    try:
-        if ext in (".glb", ".gltf", ".vrm", ".vrma"):
-            doc, _ = parse_container(read_asset(path)[0], path)
-            return licence_statements(doc)
-        if ext == ".fbx":
-            return _cached_fbx_statements(path)
-    except (AssetError, OSError, TypeError, AttributeError, ValueError):
-        return []
-    return []
-
-
-def _cached_fbx_statements(path: str) -> list[str]:
-    """``fbx_statements`` through the machine's cache (kind ``FACTS_KIND``, keyed by the file's
-    bytes, this code and ufbx's version): a card of many FBX files starts no child per file twice."""
-    from .. import cache
-    from ..fingerprint import fingerprint
-
-    key = cache.make_key("fbx-statements", cache.file_digest(path),
-                         fingerprint("datagen.assets.inspect", "datagen.assets.fbx"), cache.versions("ufbx"))
-    got = cache.fetch(FACTS_KIND, key, lambda: {"lines": np.frombuffer(
-        json.dumps(fbx_statements(path)).encode("utf-8"), dtype=np.uint8)}, {"lines": ("u", (None,))})
-    return [str(x) for x in json.loads(bytes(got["lines"]).decode("utf-8"))]
+    if ext == ".fbx":
+        return fbx_statements(path)
+    doc, _ = parse_container(read_asset(path)[0], path)
+    return licence_statements(doc)
 
 
 #: FBX document properties that state authorship or a licence (``fbx_statements``), by name ending

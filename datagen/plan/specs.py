@@ -27,7 +27,8 @@ REST = PoseRef("rest", -1)
 
 @dataclass(slots=True)
 class PairSpec:
-    """Everything that identifies one pair; its bytes depend on this and the manifest only."""
+    """Everything that identifies one pair; its bytes depend on this, the manifest and the
+    other targets built with its source (they share the source's normalized frame)."""
 
     pair_id: str
     split: str

@@ -53,18 +53,6 @@ def _folder_licences(folder: Path) -> list[str]:
         return []
 
 
-def licence_files(asset: str | Path, folders: dict[Path, list[str]] | None = None) -> list[str]:
-    """Licence files in the folder of ``asset`` (names only, sorted), those naming the asset's
-    stem first. ``folders``: folder -> its licence files, filled and reused across calls (one
-    listing per folder, not per asset, for a card of 30,000 assets in one folder)."""
-    p = Path(asset)
-    folders = {} if folders is None else folders
-    if p.parent not in folders:
-        folders[p.parent] = _folder_licences(p.parent)
-    stem = p.stem.lower()
-    return sorted(folders[p.parent], key=lambda n: (stem not in n.lower(), n))
-
-
 def names_asset(entry: str, asset: str | Path) -> bool:
     """Whether a listing's file entry (``CesiumMan.glb``, ``shared/realdata/characters/CesiumMan.glb``)
     names ``asset``: its path components are the last components of the asset's absolute path."""
@@ -171,6 +159,24 @@ def _cell(text: str) -> str:
     return " ".join(str(text).split()).replace("|", "\\|")
 
 
+def _entry_keys(entry: dict) -> list[str]:
+    """The strings of a listing entry that may name an asset file."""
+    keys = [entry.get(k) for k in _ENTRY_NAMES] + list(entry.get("cells", []))
+    return [k for k in keys if isinstance(k, str)]
+
+
+def _indexed(entries: list[dict]) -> tuple[list[dict], dict[str, list[int]]]:
+    """(entries, file name -> the indices of the entries with a key ending in it, in order): what
+    ``names_asset`` can match, looked up per asset instead of scanning every entry."""
+    by_file: dict[str, list[int]] = {}
+    for i, e in enumerate(entries):
+        for k in _entry_keys(e):
+            last = PurePosixPath(k.strip().strip("`").replace("\\", "/")).name
+            if last and i not in by_file.setdefault(last, [])[-1:]:
+                by_file[last].append(i)
+    return entries, by_file
+
+
 def asset_licences(asset: str | Path, memo: dict | None = None) -> AssetLicence:
     """The licences of ``asset`` (a file; ``FILE#CLIP`` is its file): the licence files in its
     folder that name it by stem (``stem_names``), the entries of the ``manifest.json`` /
@@ -197,12 +203,12 @@ def asset_licences(asset: str | Path, memo: dict | None = None) -> AssetLicence:
                 names = sorted(q.name for q in where.iterdir() if _LISTING_RE.match(q.name) and q.is_file())
             except OSError:
                 names = []
-            memo["listings", where] = [(n, _listing_entries(where / n)) for n in names]
-        for name, entries in memo["listings", where]:
+            memo["listings", where] = [(n, *_indexed(_listing_entries(where / n))) for n in names]
+        for name, entries, by_file in memo["listings", where]:
             label = name if where == folder else f"../{name}"
-            for e in entries:
-                keys = [e.get(k) for k in _ENTRY_NAMES] + list(e.get("cells", []))
-                if not any(isinstance(k, str) and names_asset(k, p) for k in keys):
+            for i in by_file.get(p.name, ()):  # the entries whose names end in the asset's file name
+                e = entries[i]
+                if not any(names_asset(k, p) for k in _entry_keys(e)):
                     continue
                 text = next((_text_of(e[k]) for k in _ENTRY_LICENCE if _text_of(e.get(k))), "")
                 if text and label not in said.setdefault(text, []):

@@ -329,7 +329,7 @@ def records_to_table(records, schema: pa.Schema) -> pa.Table:
         for field in schema:
             if FIELDS[field.name].per != "source":
                 continue
-            for i in range(a + 1, b):
+            for i in range(a + 1, b):  # the same object (as make_pairs gives) or equal stored values
                 if not _same(getattr(records[i], field.name), getattr(records[a], field.name)) and \
                         not _same(rows[i][field.name], rows[a][field.name]):
                     raise ValueError(f"pair {records[i].pair_id!r} field {field.name}: differs from pair "
@@ -366,6 +366,12 @@ DERIVED = {"target_proj": (("source_proj", "bone_rigid", "source_bone"), "cylind
 def field_per(field: pa.Field) -> str:
     """Where a shard column's values live: "source" or "pair" (its field metadata)."""
     return (field.metadata or {}).get(b"per", b"pair").decode()
+
+
+def pair_fields(stored) -> list[str]:
+    """The pair fields that the stored columns ``stored`` give: those stored, and the derived
+    ones whose inputs are stored, in ``FIELDS`` order."""
+    return [n for n in FIELDS if n in stored or (n in DERIVED and all(d in stored for d in DERIVED[n][0]))]
 
 
 def stored_columns(columns) -> list[str]:
@@ -447,46 +453,42 @@ def table_pairs(table: pa.Table | pa.RecordBatch, columns=None, start: int = 0, 
     stored field plus the derivable ones). Arrays are read-only views of the Arrow buffers.
     """
     names = table.schema.names
-    if columns is None:
-        columns = [n for n in FIELDS if n in names or (n in DERIVED and all(d in names for d in DERIVED[n][0]))]
+    columns = pair_fields(names) if columns is None else list(columns)
     counts = target_counts(table)
-    want = [c for c in columns if c not in DERIVED]
-    need = list(dict.fromkeys([*want, *[d for c in columns if c in DERIVED for d in DERIVED[c][0]]]))
+    need = stored_columns(columns)
+    if "pair_id" not in names and "pair_id" not in columns:  # another per-pair column gives the counts
+        need.remove("pair_id")
     missing = [c for c in need if c not in names]
     if missing:
         raise ValueError(f"column(s) {missing} not in the table: expected names from {names}")
-    fields = {c: table.schema.field(c) for c in need}
-    cols = {c: column_to_numpy(table.column(c), f) for c, f in fields.items()}
+    cols = {c: column_to_numpy(table.column(c), table.schema.field(c)) for c in need}
+    shared = {c for c in need if field_per(table.schema.field(c)) == "source"}
+    derived = [c for c in columns if c in DERIVED]
     src_of = np.repeat(np.arange(len(counts)), counts)  # (pairs,) source row of each pair
     out = []
     for j in range(start, len(src_of) if stop is None else stop):
         r = src_of[j]
-        vals = {c: v[r] if field_per(fields[c]) == "source" else v[j] for c, v in cols.items()}
-        pair = {c: vals[c] for c in want}
-        for c in columns:
-            if c in DERIVED:
-                pair[c] = _derive(c, vals.__getitem__)
-        out.append({c: pair[c] for c in columns})
+        vals = {c: v[r] if c in shared else v[j] for c, v in cols.items()}
+        for c in derived:
+            vals[c] = _derive(c, vals.__getitem__)
+        out.append({c: vals[c] for c in columns})
     return out
 
 
 def table_to_arrays(table: pa.Table | pa.RecordBatch, columns=None) -> dict:
     """The pairs of ``table`` column-wise: leading axis / list index = pair (source rows
     expanded, derived fields computed; see ``table_pairs``). "array" fields -> (pairs, *shape);
-    joint fields, strings -> lists; scalars -> (pairs,) arrays."""
+    joint fields, strings -> lists; scalars -> (pairs,) arrays; [] for each column of a table
+    without pairs."""
     pairs = table_pairs(table, columns)
-    names = list(pairs[0]) if pairs else [c for c in (columns or table.schema.names)]
+    if not pairs:
+        return {c: [] for c in (pair_fields(table.schema.names) if columns is None else columns)}
     out = {}
-    for c in names:
+    for c in pairs[0]:
         vals = [p[c] for p in pairs]
-        spec = FIELDS.get(c)
-        if spec is not None and spec.kind == "array":
-            field = table.schema.field(c) if c in table.schema.names else None
-            out[c] = np.stack(vals) if vals else np.zeros((0,), (field and field.metadata[b"dtype"].decode()) or "f4")
-        elif spec is not None and spec.kind in ("int", "float"):
-            out[c] = np.asarray(vals, dtype=spec.dtype)
-        else:
-            out[c] = vals
+        kind = FIELDS[c].kind if c in FIELDS else None
+        out[c] = np.stack(vals) if kind == "array" else np.asarray(vals, FIELDS[c].dtype) \
+            if kind in ("int", "float") else vals
     return out
 
 
