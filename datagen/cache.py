@@ -249,6 +249,22 @@ def file_digest(path: str | os.PathLike) -> str:
     return digest
 
 
+def known_digest(path: str | os.PathLike) -> str | None:
+    """``file_digest`` of ``path`` when it costs no read of a big file: memoized (this process or
+    the cache's memo of its identity), or a file under ``DIGEST_MEMO_MIN_BYTES`` (hashed now);
+    None otherwise (what ``plan`` asks, which reads no character)."""
+    ident = file_identity(path)
+    if ident in _DIGESTS:
+        return _DIGESTS[ident]
+    if ident[3] < DIGEST_MEMO_MIN_BYTES:
+        return file_digest(path)
+    memo = load("digests", make_key("digest", *ident))
+    if memo is None or memo.keys() != {"sha256"} or memo["sha256"].shape != (32,):
+        return None
+    _DIGESTS[ident] = digest = bytes(memo["sha256"]).hex()
+    return digest
+
+
 def file_identity(path: str | os.PathLike) -> tuple:
     """(real path, device, inode, size, modification ns, change ns): what changes whenever the
     bytes can have (a rewrite, a rename onto the path, a restored modification time)."""

@@ -19,6 +19,7 @@ CLI prints one line).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -84,20 +85,29 @@ def height_warning(path, height: float | None) -> str | None:
 REPAIRS = ("entries_dropped", "rows_renormalized", "rows_filled")  # ``Character.weight_repairs``
 
 
-def _facts_key(path: str, strict: bool) -> str | None:
-    """The machine-cache key of ``path``'s facts (``character_facts``); None for files whose
-    bytes are not all in the file (a .gltf, or a .glb naming other files): those are not cached."""
+@functools.lru_cache(maxsize=1)
+def _facts_code() -> tuple:
+    """What a character's facts depend on besides its bytes: the readers' and mappers' code and
+    their libraries' versions (once per process)."""
     from .. import cache
     from ..fingerprint import fingerprint
-    from .loader import READER_LIBRARIES, READER_MODULES, _names_other_files
+    from .loader import READER_LIBRARIES, READER_MODULES
     from .retarget import MAP_MODULES
 
+    return (fingerprint(*READER_MODULES, *MAP_MODULES, "datagen.assets.inspect"), cache.versions(*READER_LIBRARIES))
+
+
+def _facts_key(path: str, strict: bool, digest: str | None = None) -> str | None:
+    """The machine-cache key of ``path``'s facts (``character_facts``), of the file's ``digest``
+    (default: ``cache.file_digest``); None for files whose bytes are not all in the file (a
+    .gltf, or a .glb naming other files): those are not cached."""
+    from .. import cache
+    from .loader import _names_other_files
+
     ext = Path(path).suffix.lower()
-    if ext == ".gltf" or (ext in (".glb", ".vrm") and _names_other_files(path)):
+    if ext == ".gltf" or (digest is None and ext in (".glb", ".vrm") and _names_other_files(path)):
         return None
-    return cache.make_key("character-facts", cache.file_digest(path), bool(strict),
-                          fingerprint(*READER_MODULES, *MAP_MODULES, "datagen.assets.inspect"),
-                          cache.versions(*READER_LIBRARIES))
+    return cache.make_key("character-facts", digest or cache.file_digest(path), bool(strict), *_facts_code())
 
 
 def _facts(c) -> dict:
@@ -138,12 +148,14 @@ def character_facts(path: str | os.PathLike, strict: bool = False, load: bool = 
     from .. import cache
 
     path = os.fspath(path)
+    if not load:  # no character read: a file whose bytes were never hashed is not known either
+        digest = cache.known_digest(path)
+        key = None if digest is None else _facts_key(path, strict, digest)
+        entry = None if key is None else cache.load(FACTS_KIND, key)
+        return _from_entry(entry) if entry is not None and cache.conforms(entry, _SPEC) else ...
     key = _facts_key(path, strict)
     if key is None:
-        return _facts(load_character(path, strict=strict)) if load else ...
-    if not load:
-        entry = cache.load(FACTS_KIND, key)
-        return _from_entry(entry) if entry is not None and cache.conforms(entry, _SPEC) else ...
+        return _facts(load_character(path, strict=strict))
     entry = cache.fetch(FACTS_KIND, key, lambda: _entry(_facts(load_character(path, strict=strict, cache=True))),
                         _SPEC)
     return _from_entry(entry)
