@@ -260,6 +260,26 @@ def test_folder_without_index(tmp_path):
     assert sorted(_ids(PairDataset(tmp_path, split="train", columns=["pair_id"]))) == sorted(ids["train"])
 
 
+def test_a_folder_of_another_schema_version_gets_a_clear_error(tmp_path):
+    """Shards of schema 1 (one row per pair): the reader and validate name the version, the two
+    layouts and the fix, instead of failing on the columns."""
+    import json
+
+    from datagen.shards.validate import validate_dir
+
+    _build(tmp_path, "float32")
+    path = tmp_path / "train" / shard_name(0)
+    table = pq.read_table(path)
+    meta = json.loads(table.schema.metadata[b"datagen"])
+    meta["schema_version"] = 1
+    pq.write_table(table.replace_schema_metadata({b"datagen": json.dumps(meta).encode()}), path)
+    with pytest.raises(ValueError, match=r"shard-00000\.parquet: schema version 1 \(one row per pair\), expected 2 "
+                                         r"\(one row per source.*rebuild the folder"):
+        PairDataset(tmp_path, split="train")
+    problems = [p for p in validate_dir(tmp_path) if p.check == "schema_version"]
+    assert len(problems) == 1 and "schema version 1 (one row per pair)" in problems[0].message
+
+
 def test_rank_from_environment_and_bad_rank(shards32, monkeypatch):
     root, ids = shards32
     monkeypatch.setenv("WORLD_SIZE", "2")
