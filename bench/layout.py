@@ -8,7 +8,7 @@ Pairs: Xbot (realdata) with SOURCES sources of 4 targets each from ``mixamo_test
 folder and run in a child process on the same records (pickled as field dicts). Measured:
 
 - bytes per pair on disk, and the shard write (``write_shard``: table, Parquet, sha256, rename)
-  CPU ms per pair, best of WRITE_REPS, one thread;
+  CPU ms per pair, best of WRITE_REPS after a warm-up write, one thread;
 - reader rows/s, every trainer column, 2 DataLoader workers, batches of 8: schema 1 with its
   ``PairDataset`` + ``DataLoader(batch_size=8, collate_fn=collate)``; schema 2 with
   ``PairDataset(batch_size=8)`` + ``DataLoader(batch_size=None)`` (and, for reference, with
@@ -45,8 +45,8 @@ XBOT = REALDATA / "characters" / "Xbot.glb"
 CLIP = REALDATA / "motions" / "mixamo_test_freebvh.bvh"
 SOURCES = 12
 TARGETS = 4
-WRITE_REPS = 3
-READ_REPS = 5
+WRITE_REPS = 7  # after a warm-up write: the first allocates the process's buffers
+READ_REPS = 7
 BATCH = 8
 TRAINER = None  # every column
 
@@ -65,6 +65,7 @@ from datagen.shards import SchemaMeta, write_index, write_shard
 records = [PairRecord(**d) for d in pickle.loads(Path({records!r}).read_bytes())]
 meta = SchemaMeta(*{sizes!r}, "float32", "bench")
 out = Path({out!r})
+write_shard(records, out / "train" / "shard-00000.parquet", meta)  # warm-up
 best = None
 for _ in range({write_reps}):
     t = time.process_time()
@@ -188,6 +189,7 @@ def main() -> None:
         old = json.loads(child.stdout.readline())
 
         meta = SchemaMeta(*sizes, "float32", "bench")
+        write_shard(records, tmp / "v2" / "train" / "shard-00000.parquet", meta)  # warm-up
         best = None
         for _ in range(WRITE_REPS):
             t = time.process_time()
