@@ -115,22 +115,27 @@ def synthetic_plan(scratch: Path, n_shards: int, pairs_per_shard: int):
 
 def fake_complete(out: Path, tasks) -> None:
     """Tiny files for every shard of ``tasks`` with markers naming their task hashes (the first
-    in index order a real one-row shard: the card reads its schema)."""
+    of each split in index order a real one-pair shard: the card reads their schemas)."""
     import numpy as np
 
     from datagen.shards.schema import SchemaMeta
     from datagen.shards.validate import synthetic_record
     from datagen.shards.writer import ShardInfo, marker_body, marker_path, write_shard
 
-    first = min(tasks.names)
+    firsts = {}
+    for name in sorted(tasks.names):
+        firsts.setdefault(name.split("/", 1)[0], name)
+    firsts = set(firsts.values())
     record = synthetic_record("x|a:0|b:0|lbs|0", np.random.default_rng(0))
-    write_shard([record], out / first, SchemaMeta(64, 16, 8, "float32", tasks.params_hash))
-    real = (out / first).read_bytes()
+    for name in firsts:
+        write_shard([record], out / name, SchemaMeta(64, 16, 8, "float32", tasks.params_hash))
     tiny = b"PAR1" + bytes(16) + b"PAR1"
     for name, task_hash, n_pairs in zip(tasks.names, tasks.hashes, tasks.n_pairs):
         path = out / name
-        data = real if name == first else tiny
-        if name != first:
+        if name in firsts:
+            data = path.read_bytes()
+        else:
+            data = tiny
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
         info = ShardInfo(n_pairs, len(data), hashlib.sha256(data).hexdigest(), path, task_hash)

@@ -138,7 +138,9 @@ def peer_pairs(c, poses, params: PairParams, hidden: np.ndarray, seed: int, ids_
         bones = cylinders.bones(g, c.parents, c.bind_global)
         radius = cylinders.bone_radius(bones, params.radius_ratio)
         proj = cylinders.project_to_cylinders(pts, bones, radius, bone, g[:, :3, :3])
-    records = []
+    targets = []
+    frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for i in range(1, len(poses.rotations)):
         with t("skin"):
             g_t = sk.globals(pose(i))[0]
@@ -153,33 +155,37 @@ def peer_pairs(c, poses, params: PairParams, hidden: np.ndarray, seed: int, ids_
             tri_s, tri_t = v[faces[fa]], v_t[faces[fa]]
             on_s, on_t = np.einsum("ac,aci->ai", ba, tri_s), np.einsum("ac,aci->ai", ba, tri_t)
             anchors_t = on_t + np.einsum("aij,aj->ai", _rotations(tri_s, tri_t), pts[anchor_idx] - on_s)
-            frame = normalize.canonical_frame(g[:, :3, 3], c.joint_names)
+            # one frame for the source and all its targets, as the shards store a source once
             sets = np.concatenate([wv, v, v_t, proj, proj_t, anchors_t, bones.reshape(-1, 3), bones_t.reshape(-1, 3)])
             q = sets @ frame[:3, :3].T + frame[:3, 3]
-            lo, hi = q.min(axis=0), q.max(axis=0)
-            s = params.extent / (float(np.max(hi - lo)) / 2)
-            n_mat = np.diag([s, s, s, 1.0]) @ frame
-            n_mat[:3, 3] -= s * 0.5 * (lo + hi)
-            rot_n = n_mat[:3, :3] / s
+            lo, hi = np.minimum(lo, q.min(axis=0)), np.maximum(hi, q.max(axis=0))
+            targets.append((i, tpts, tnrm, rigid, proj_t, bones_t, anchors_t))
+    records = []
+    with t("target"):
+        s = params.extent / (float(np.max(hi - lo)) / 2)
+        n_mat = np.diag([s, s, s, 1.0]) @ frame
+        n_mat[:3, 3] -= s * 0.5 * (lo + hi)
+        rot_n = n_mat[:3, :3] / s
+        n_inv = np.linalg.inv(n_mat)
 
-            def pts6(p, nn):
-                return np.concatenate([apply(n_mat, p), nn @ rot_n.T], axis=1).astype(np.float32)
+        def pts6(p, nn):
+            return np.concatenate([apply(n_mat, p), nn @ rot_n.T], axis=1).astype(np.float32)
 
+        shared = dict(skinning=params.skinning, source_points=pts6(pts, nrm), source_bone=bone.astype(np.int32),
+                      anchor_idx=anchor_idx, source_proj=apply(n_mat, proj).astype(np.float32),
+                      bone_names=list(c.joint_names), bone_parents=np.asarray(c.parents, np.int32),
+                      source_bones=apply(n_mat, bones.reshape(-1, 3)).reshape(-1, 6).astype(np.float32),
+                      bone_radius=(radius * s).astype(np.float32), to_asset=n_inv, wrap_faces=len(wf))
+        for i, tpts, tnrm, rigid, proj_t, bones_t, anchors_t in targets:
             target_points = pts6(tpts, tnrm)
             anchors_n = apply(n_mat, anchors_t)
             comp_idx, comp_dist = _continuation(target_points[:, :3].astype(np.float64), anchors_n, params.n_completion)
-            n_inv = np.linalg.inv(n_mat)
             records.append(PairRecord(
-                **ids_of(i), skinning=params.skinning, source_points=pts6(pts, nrm), source_bone=bone.astype(np.int32),
-                anchor_idx=anchor_idx, source_proj=apply(n_mat, proj).astype(np.float32),
-                target_proj=apply(n_mat, proj_t).astype(np.float32), target_anchors=anchors_n.astype(np.float32),
-                target_points=target_points, completion_anchors=target_points[comp_idx, :3].copy(),
-                completion_dist=comp_dist.astype(np.float32), bone_names=list(c.joint_names),
-                bone_parents=np.asarray(c.parents, np.int32),
-                source_bones=apply(n_mat, bones.reshape(-1, 3)).reshape(-1, 6).astype(np.float32),
+                **ids_of(i), **shared, target_proj=apply(n_mat, proj_t).astype(np.float32),
+                target_anchors=anchors_n.astype(np.float32), target_points=target_points,
+                completion_anchors=target_points[comp_idx, :3].copy(), completion_dist=comp_dist.astype(np.float32),
                 target_bones=apply(n_mat, bones_t.reshape(-1, 3)).reshape(-1, 6).astype(np.float32),
-                bone_radius=(radius * s).astype(np.float32), bone_rigid=(n_mat @ rigid @ n_inv).astype(np.float32),
-                to_asset=n_inv, wrap_faces=len(wf)))
+                bone_rigid=(n_mat @ rigid @ n_inv).astype(np.float32)))
     return dict(t.seconds), records
 
 

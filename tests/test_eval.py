@@ -493,3 +493,19 @@ def test_test_full_manifest_builds_with_ground_truth_on_a_real_character(tmp_pat
     # F: 1 up to slivers of outer surface (inner parts poking through the body) far smaller than
     # the sample spacing: 2 of 50k predicted samples have no ground-truth sample within tau here
     assert rows[0]["f_score"] >= 0.9999 and rows[0]["iou"] >= 0.999 and rows[0]["sdf_rmse"] < 1e-3
+
+
+def test_card_one_liner_reads_splits_with_and_without_ground_truth(built):
+    """The card's DuckDB query over every split: one row per pair, the ground truth NULL on the
+    split built without it."""
+    import duckdb
+
+    from datagen.shards.writer import read_index
+
+    out = built / "on"
+    index = read_index(out)
+    text = (out / "README.md").read_text()
+    assert "union_by_name = true" in text and "UNNEST(eval_sdf) AS eval_sdf" in text
+    sql = text.split('duckdb.sql("', 1)[1].split('")', 1)[0].replace("OUT/", f"{out}/")
+    rows = duckdb.sql(f"SELECT split, count(*), count(eval_sdf) FROM ({sql}) GROUP BY split ORDER BY split").fetchall()
+    assert rows == [("test", index["splits"]["test"], index["splits"]["test"]), ("train", index["splits"]["train"], 0)]

@@ -425,8 +425,13 @@ def write_card(out: Path, plan, n_failures: int) -> None:
     from ..shards.card import CARD_NAME, dataset_card
     from ..shards.writer import atomic_write_bytes, read_index
 
+    import pyarrow as pa
+
     index = read_index(out)
-    schema = pq.read_schema(out / index["shards"][0]["path"]) if index["shards"] else None
+    first = {}  # split -> its first shard: the splits differ in their ground-truth columns
+    for s in index["shards"]:
+        first.setdefault(s["split"], s["path"])
+    schema = pa.unify_schemas([pq.read_schema(out / p) for p in first.values()]) if first else None
     text = dataset_card(plan, index, schema, n_failures, procedural_dir(plan.manifest).resolve())
     atomic_write_bytes(out / CARD_NAME, text.encode())
 

@@ -335,8 +335,9 @@ def dataset_card(plan, index: dict, schema: pa.Schema | None, n_failures: int,
         "- `index.json`: every shard with its split, rows, bytes and sha256 (written last)", "",
         "## Reading", "", "```python",
         "import datasets; ds = datasets.load_dataset(\"OUT\")           # the splits above",
-        "import polars as pl; pl.scan_parquet(\"OUT/*/*.parquet\")       # one row per source, every split",
-        f"pl.scan_parquet(\"OUT/*/*.parquet\").explode({pair_columns(schema)})   # one row per pair",
+        "import polars as pl; pl.scan_parquet(\"OUT/*/*.parquet\")       # one row per source (splits of one schema)",
+        f"pl.scan_parquet(\"OUT/{next(iter(splits), 'train')}/*.parquet\").explode({pair_columns(schema)})"
+        "   # one row per pair",
         f"import duckdb; duckdb.sql(\"{duckdb_pairs_sql('OUT/*/*.parquet', schema)}\")   # one row per pair",
         "from datagen.reader import PairDataset; PairDataset(\"OUT\", split=\"train\", batch_size=8)   # torch, "
         "one sample per pair",

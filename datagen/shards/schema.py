@@ -514,10 +514,12 @@ def pair_columns(schema: pa.Schema | None = None) -> list[str]:
 def duckdb_pairs_sql(files: str, schema: pa.Schema | None = None) -> str:
     """DuckDB SQL giving one row per pair of the shards ``files`` (a path or glob): the per-pair
     lists unnested side by side, each source's columns repeated (``target_proj`` is derived:
-    ``datagen.reader`` or ``table_to_arrays`` compute it)."""
+    ``datagen.reader`` or ``table_to_arrays`` compute it). Splits with and without ground truth
+    are read by column name (theirs NULL where a shard has none), so ``schema`` should hold
+    every split's columns."""
     cols = pair_columns(schema)
     return (f"SELECT * EXCLUDE ({', '.join(cols)}), " + ", ".join(f"UNNEST({c}) AS {c}" for c in cols)
-            + f" FROM read_parquet('{files}')")
+            + f" FROM read_parquet('{files}', union_by_name = true)")
 
 
 def pairs_table(table: pa.Table | pa.RecordBatch) -> pa.Table:
