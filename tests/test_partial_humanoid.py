@@ -318,3 +318,37 @@ def test_xbot_without_names_and_hands_follows_the_named_original(clip):
 
 
 XBOT_TOLERANCE_DEG = 0.01
+
+
+def test_the_robot_gets_pairs_from_shared_bvh_clips(robots, tmp_path, monkeypatch):
+    """The issue's acceptance in a build: the unnamed robot and two shared BVH clips (no clip of
+    its own) give pairs, none failed, and the shards validate."""
+    import pyarrow.parquet as pq
+
+    from datagen.shards.writer import FAILURES_PATH
+
+    monkeypatch.setenv("DATAGEN_CACHE", str(tmp_path / "cache"))
+    clips = [realdata_file(c) for c in ("cmu_walk_delfem2.bvh", "mixamo_test_freebvh.bvh")]
+    m = tmp_path / "m.toml"
+    m.write_text(f"""[dataset]
+seed = 3
+[characters]
+globs = ["{robots["robot"][0].source}"]
+[motions]
+globs = {json.dumps([str(c) for c in clips])}
+[splits.train]
+[pairs]
+targets_per_source = 2
+source_frames = {{ mode = "stride", count = 1, stride = 40, start = 10 }}
+[geometry]
+n_points = 2048
+n_anchors = 256
+n_completion = 64
+""")
+    out = tmp_path / "out"
+    assert main(["build", str(m), "--out", str(out), "--quiet"]) == 0
+    assert main(["validate", str(out)]) == 0
+    ids = [pid for f in out.glob("train/*.parquet") for row in pq.read_table(f, columns=["pair_id"])["pair_id"].to_pylist()
+           for pid in row]
+    assert len(ids) >= 4 and {pid.split("|")[1].split(":")[0] for pid in ids} >= {c.name for c in clips}
+    assert pq.read_table(out / FAILURES_PATH).num_rows == 0
