@@ -8,7 +8,8 @@ find_package(CGAL 6.0 REQUIRED
 message(STATUS "cgal_wrap: CGAL ${CGAL_VERSION} from ${CGAL_DIR}")
 
 add_library(alpha_wrap_core STATIC alpha_wrap.cpp)
-target_link_libraries(alpha_wrap_core PUBLIC CGAL::CGAL)
+# the oracle (oracle.hpp) traverses the project's triangle hierarchy (pair_kernels/mesh_query)
+target_link_libraries(alpha_wrap_core PUBLIC CGAL::CGAL PRIVATE pair_kernels_core)
 set_target_properties(alpha_wrap_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_compile_definitions(alpha_wrap_core PRIVATE $<$<CONFIG:Release>:NDEBUG>)
 

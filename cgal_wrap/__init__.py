@@ -11,14 +11,14 @@ import numpy as np
 
 from ._cgal_wrap import CGAL_VERSION, _alpha_wrap
 
-__all__ = ["CGAL_VERSION", "alpha_wrap"]
+__all__ = ["CGAL_VERSION", "alpha_wrap", "oracle_agreement"]
 
 _FLOATS = (np.float32, np.float64)
 _INTS = (np.int32, np.int64, np.uint32, np.uint64)
 
 
 def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
-               relative: bool = True) -> tuple[np.ndarray, np.ndarray]:
+               relative: bool = True, oracle: str = "bvh") -> tuple[np.ndarray, np.ndarray]:
     """Alpha-wrap a triangle soup.
 
     Parameters
@@ -34,6 +34,12 @@ def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
     relative : bool
       If True, ``alpha`` and ``offset`` are fractions of the input's bounding-box diagonal
       (MeshLab's convention; the paper uses 0.02 and 0.001). If False they are absolute.
+    oracle : "bvh" or "aabb"
+      What answers the wrap's queries about the input. "bvh": the project's triangle hierarchy,
+      pruned by conservative floating-point tests, with CGAL's exact predicates deciding every
+      triangle left, so the same intersection answers as CGAL's own oracle at a fraction of its
+      cost. "aabb": CGAL's Triangle_soup_oracle (its AABB tree), the reference. "checked":
+      aabb's answers, each query also put to bvh (see ``oracle_agreement``).
 
     Returns
     -------
@@ -69,6 +75,24 @@ def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
         raise ValueError(f"alpha must be a finite value > 0, got {alpha}")
     if not offset > 0 or not np.isfinite(offset):
         raise ValueError(f"offset must be a finite value > 0, got {offset}")
+    if oracle not in ("bvh", "aabb", "checked"):
+        raise ValueError(f"oracle must be 'bvh', 'aabb' or 'checked', got {oracle!r}")
     # Only a non-contiguous view is copied; matching dtypes pass through without a copy.
-    return _alpha_wrap(np.ascontiguousarray(v), np.ascontiguousarray(f), alpha, offset,
-                       bool(relative))
+    wv, wf, _ = _alpha_wrap(np.ascontiguousarray(v), np.ascontiguousarray(f), alpha, offset,
+                            bool(relative), oracle)
+    return wv, wf
+
+
+def oracle_agreement(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
+                     relative: bool = True) -> dict:
+    """Wrap with CGAL's own oracle, putting each of its queries to the "bvh" oracle too.
+
+    Returns the counts of cell and ball intersection queries and of those the two answered
+    differently (``cells``, ``cells_differ``, ``balls``, ``balls_differ``: the differing counts
+    are 0 when bvh's pruning is sound), the number of closest-point queries (``closest``) and
+    the largest difference of their distances (``closest_gap``: rounding, as exact ties may
+    pick different points).
+    """
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    return _alpha_wrap(v, f, float(alpha), float(offset), bool(relative), "checked")[2]

@@ -6,9 +6,12 @@
 #include <CGAL/Surface_mesh.h>
 #include <CGAL/version.h>
 
+#include "oracle.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <memory>
 #include <type_traits>
 #include <unordered_map>
 
@@ -19,18 +22,76 @@ using K = CGAL::Exact_predicates_inexact_constructions_kernel;
 using Point = K::Point_3;
 using Triangle = K::Triangle_3;
 using Mesh = CGAL::Surface_mesh<Point>;
-using Oracle = CGAL::Alpha_wraps_3::internal::Triangle_soup_oracle<K>;
-using Wrapper = CGAL::Alpha_wraps_3::internal::Alpha_wrapper_3<Oracle>;
 
-// The one non-template part: all CGAL work happens here, instantiated once.
-Wrap wrap_triangles(const std::vector<Triangle>& triangles, double alpha, double offset) {
-  Oracle oracle(alpha);
-  oracle.add_triangle_soup(triangles);
-  Wrapper wrapper(oracle);
+using Reference = CGAL::Alpha_wraps_3::internal::Triangle_soup_oracle<K>;
+
+// CGAL's answers, every query also put to the bvh oracle and the two compared.
+struct Checked_oracle {
+  using Geom_traits = BVH_oracle<K>::Geom_traits;
+  std::shared_ptr<const Reference> reference;
+  BVH_oracle<K> bvh;
+  std::shared_ptr<Agreement> agreement = std::make_shared<Agreement>();
+
+  const Geom_traits& geom_traits() const { return bvh.geom_traits(); }
+  CGAL::Bbox_3 bbox() const { return reference->bbox(); }
+  template <typename Query>
+  bool do_intersect(const Query& q) const {
+    const bool answer = reference->do_intersect(q);
+    const bool differ = bvh.do_intersect(q) != answer;
+    if constexpr (std::is_same_v<Query, CGAL::Alpha_wraps_3::internal::Ball_3<K>>) {
+      ++agreement->balls, agreement->balls_differ += differ;
+    } else {
+      ++agreement->cells, agreement->cells_differ += differ;
+    }
+    return answer;
+  }
+  Point closest_point(const Point& p) const {
+    const Point answer = reference->closest_point(p), other = bvh.closest_point(p);
+    ++agreement->closest;
+    agreement->closest_gap = std::max(agreement->closest_gap, std::abs(std::sqrt(CGAL::squared_distance(p, answer)) -
+                                                                      std::sqrt(CGAL::squared_distance(p, other))));
+    return answer;
+  }
+  K::FT squared_distance(const Point& p) const { return reference->squared_distance(p); }
+  bool first_intersection(const Point& p, const Point& q, Point& o, K::FT offset) const {
+    return reference->first_intersection(p, q, o, offset);
+  }
+};
+
+// The wrap of a surface the oracle answers for.
+template <typename Oracle>
+Mesh wrap_with(const Oracle& oracle, double alpha, double offset) {
+  CGAL::Alpha_wraps_3::internal::Alpha_wrapper_3<Oracle> wrapper(oracle);
   Mesh mesh;
   wrapper(alpha, offset, mesh);
+  return mesh;
+}
 
+// The one non-template part: all CGAL work happens here, instantiated once per oracle.
+// vertices: n*3; faces: m*3 into them, the non-degenerate faces only.
+Wrap wrap_triangles(const std::vector<double>& vertices, const std::vector<std::int64_t>& faces, double alpha,
+                    double offset, Oracle oracle) {
+  Mesh mesh;
   Wrap out;
+  if (oracle == Oracle::bvh) {
+    mesh = wrap_with(BVH_oracle<K>(vertices, faces), alpha, offset);
+  } else {
+    std::vector<Triangle> triangles;
+    triangles.reserve(faces.size() / 3);
+    const auto point = [&](std::int64_t v) { return Point(vertices[3 * v], vertices[3 * v + 1], vertices[3 * v + 2]); };
+    for (std::size_t f = 0; f < faces.size(); f += 3)
+      triangles.emplace_back(point(faces[f]), point(faces[f + 1]), point(faces[f + 2]));
+    auto reference = std::make_shared<Reference>(alpha);
+    reference->add_triangle_soup(triangles);
+    if (oracle == Oracle::aabb) {
+      mesh = wrap_with(*reference, alpha, offset);
+    } else {
+      Checked_oracle checked{reference, BVH_oracle<K>(vertices, faces)};
+      mesh = wrap_with(checked, alpha, offset);
+      out.agreement = *checked.agreement;
+    }
+  }
+
   out.vertices.reserve(3 * mesh.number_of_vertices());
   // Surface_mesh may have holes in its index range after removals: renumber densely.
   std::vector<std::int32_t> index(mesh.num_vertices() + mesh.number_of_removed_vertices(), -1);
@@ -57,7 +118,7 @@ std::string to_string_index(long double v) {
 
 template <typename Scalar, typename Index>
 Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::size_t m,
-                double alpha, double offset, bool relative) {
+                double alpha, double offset, bool relative, Oracle oracle) {
   if (n == 0 || m == 0) {
     throw InputError{"empty input: " + std::to_string(n) + " vertices, " + std::to_string(m) +
                      " faces (expected at least one triangle)"};
@@ -93,10 +154,11 @@ Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::
     offset *= diag;
   }
 
-  std::vector<Triangle> triangles;
-  triangles.reserve(m);
+  std::vector<double> points(vertices, vertices + 3 * n);
+  std::vector<std::int64_t> kept;  // the non-degenerate faces (CGAL's oracle skips the others)
+  kept.reserve(3 * m);
   for (std::size_t f = 0; f < m; ++f) {
-    std::size_t idx[3];
+    std::int64_t idx[3];
     for (int c = 0; c < 3; ++c) {
       const Index v = faces[3 * f + c];
       bool bad;
@@ -110,20 +172,15 @@ Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::
                          to_string_index(static_cast<long double>(v)) + " is out of range [0, " +
                          std::to_string(n) + ")"};
       }
-      idx[c] = static_cast<std::size_t>(v);
+      idx[c] = static_cast<std::int64_t>(v);
     }
-    const Scalar* a = vertices + 3 * idx[0];
-    const Scalar* b = vertices + 3 * idx[1];
-    const Scalar* c = vertices + 3 * idx[2];
-    triangles.emplace_back(Point(a[0], a[1], a[2]), Point(b[0], b[1], b[2]), Point(c[0], c[1], c[2]));
+    const auto point = [&](std::int64_t v) { return Point(points[3 * v], points[3 * v + 1], points[3 * v + 2]); };
+    if (!Triangle(point(idx[0]), point(idx[1]), point(idx[2])).is_degenerate()) kept.insert(kept.end(), idx, idx + 3);
   }
-  // Degenerate triangles are skipped by the oracle; all-degenerate input would wrap nothing.
-  const bool any = std::any_of(triangles.begin(), triangles.end(),
-                               [](const Triangle& t) { return !t.is_degenerate(); });
-  if (!any) {
+  if (kept.empty()) {
     throw InputError{"all " + std::to_string(m) + " faces are degenerate (zero area)"};
   }
-  Wrap out = wrap_triangles(triangles, alpha, offset);
+  Wrap out = wrap_triangles(points, kept, alpha, offset, oracle);
   if (out.faces.empty()) {
     throw InputError{"CGAL returned an empty wrap (alpha " + std::to_string(alpha) + ", offset " +
                      std::to_string(offset) + ")"};
@@ -134,7 +191,7 @@ Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::
 const char* cgal_version() { return CGAL_STR(CGAL_VERSION); }
 
 #define CGAL_WRAP_INSTANTIATE(S, I)                                                              \
-  template Wrap alpha_wrap<S, I>(const S*, std::size_t, const I*, std::size_t, double, double, bool);
+  template Wrap alpha_wrap<S, I>(const S*, std::size_t, const I*, std::size_t, double, double, bool, Oracle);
 CGAL_WRAP_INSTANTIATE(float, std::int32_t)
 CGAL_WRAP_INSTANTIATE(float, std::int64_t)
 CGAL_WRAP_INSTANTIATE(float, std::uint32_t)

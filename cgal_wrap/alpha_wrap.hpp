@@ -11,10 +11,19 @@
 
 namespace cgal_wrap {
 
+// How often the bvh oracle answered a wrap's queries otherwise than CGAL's (Oracle::checked):
+// intersection tests must agree exactly; closest points may differ between exact ties, by their
+// distances at most closest_gap.
+struct Agreement {
+  std::int64_t cells = 0, cells_differ = 0, balls = 0, balls_differ = 0, closest = 0;
+  double closest_gap = 0.0;
+};
+
 // A wrap result: k vertices (x, y, z interleaved) and l triangles (i, j, k interleaved).
 struct Wrap {
   std::vector<double> vertices;      // (k * 3,)
   std::vector<std::int32_t> faces;   // (l * 3,)
+  Agreement agreement;               // Oracle::checked only
 };
 
 // Input error: the message names the bad value and what was expected.
@@ -22,13 +31,19 @@ struct InputError {
   std::string message;
 };
 
+// Who answers the wrap's questions about the input: `bvh` (oracle.hpp: the project's hierarchy,
+// pruned by floating-point tests, CGAL's exact predicates on the triangles left), or `aabb`
+// (CGAL's own Triangle_soup_oracle: its AABB tree, exact tests at every node), the reference;
+// `checked`: aabb's answers, every query also put to bvh and their agreement counted.
+enum class Oracle { bvh, aabb, checked };
+
 // Wrap the soup (vertices: n x 3 row-major, faces: m x 3 row-major) at `alpha` and `offset`.
 // With `relative`, both are fractions of the input bounding-box diagonal. Validates all input
 // (finite coordinates, face indices in [0, n), a non-degenerate bounding box) before wrapping
 // and throws InputError otherwise. Thread-safe; touches no global state.
 template <typename Scalar, typename Index>
 Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::size_t m,
-                double alpha, double offset, bool relative);
+                double alpha, double offset, bool relative, Oracle oracle = Oracle::bvh);
 
 // The CGAL version the extension was compiled against, e.g. "6.0.1".
 const char* cgal_version();

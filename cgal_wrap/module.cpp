@@ -2,7 +2,10 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 
+#include <nanobind/stl/string.h>
+
 #include <cstdint>
+#include <string>
 #include <utility>
 
 #include "alpha_wrap.hpp"
@@ -21,25 +24,42 @@ nb::ndarray<nb::numpy, T, nb::shape<-1, 3>> to_numpy(std::vector<T>&& data) {
 template <typename Scalar, typename Index>
 nb::tuple wrap(nb::ndarray<const Scalar, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> vertices,
                nb::ndarray<const Index, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> faces,
-               double alpha, double offset, bool relative) {
+               double alpha, double offset, bool relative, const std::string& oracle) {
+  cgal_wrap::Oracle kind;
+  if (oracle == "bvh") {
+    kind = cgal_wrap::Oracle::bvh;
+  } else if (oracle == "aabb") {
+    kind = cgal_wrap::Oracle::aabb;
+  } else if (oracle == "checked") {
+    kind = cgal_wrap::Oracle::checked;
+  } else {
+    throw nb::value_error(("oracle must be 'bvh', 'aabb' or 'checked', got '" + oracle + "'").c_str());
+  }
   cgal_wrap::Wrap out;
   {
     nb::gil_scoped_release release;  // the whole validation + CGAL call runs without the GIL
     try {
       out = cgal_wrap::alpha_wrap<Scalar, Index>(vertices.data(), vertices.shape(0), faces.data(),
-                                                 faces.shape(0), alpha, offset, relative);
+                                                 faces.shape(0), alpha, offset, relative, kind);
     } catch (const cgal_wrap::InputError& e) {
       nb::gil_scoped_acquire acquire;
       throw nb::value_error(e.message.c_str());
     }
   }
-  return nb::make_tuple(to_numpy(std::move(out.vertices)), to_numpy(std::move(out.faces)));
+  const cgal_wrap::Agreement& a = out.agreement;
+  nb::dict agreement;
+  if (kind == cgal_wrap::Oracle::checked) {
+    agreement["cells"] = a.cells, agreement["cells_differ"] = a.cells_differ, agreement["balls"] = a.balls;
+    agreement["balls_differ"] = a.balls_differ, agreement["closest"] = a.closest;
+    agreement["closest_gap"] = a.closest_gap;
+  }
+  return nb::make_tuple(to_numpy(std::move(out.vertices)), to_numpy(std::move(out.faces)), agreement);
 }
 
 template <typename Scalar, typename Index>
 void bind(nb::module_& m) {
   m.def("_alpha_wrap", &wrap<Scalar, Index>, nb::arg("vertices"), nb::arg("faces"), nb::arg("alpha"),
-        nb::arg("offset"), nb::arg("relative"));
+        nb::arg("offset"), nb::arg("relative"), nb::arg("oracle"));
 }
 
 }  // namespace

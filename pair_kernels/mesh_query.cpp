@@ -327,52 +327,58 @@ void TriangleBVH::closest(const double* queries, std::int64_t n, std::int64_t* f
   }
   std::sort(keys.begin(), keys.end());
 
-  std::pair<std::int32_t, double> stack[kStack];  // (node, squared distance to its box)
-  std::int64_t prev = -1;
+  std::int32_t prev = -1;
   for (const auto& key : keys) {
     std::int64_t i = key.second;
-    const double* q = queries + 3 * i;
-    double best = kInf, tmp[3], bp[3] = {0, 0, 0};
-    std::int64_t best_face = std::numeric_limits<std::int64_t>::max();
-    if (prev >= 0) {  // the previous query's face: an upper bound that prunes most of the tree
-      std::int32_t s = static_cast<std::int32_t>(prev);
-      best = closest_on_triangle(q, &tri_[9 * s], &tri_[9 * s + 3], &tri_[9 * s + 6], bp);
-      best_face = order_[s];
-    }
-    std::int64_t best_slot = prev;
-    int top = 0;
-    stack[top++] = {0, box_sq(q, nodes_[0].lo, nodes_[0].hi)};
-    while (top) {
-      auto [id, dd] = stack[--top];
-      if (dd > best) continue;
-      const Node& nd = nodes_[id];
-      if (nd.count > 0) {
-        for (std::int32_t s = nd.first; s < nd.first + nd.count; ++s) {
-          const double* t = &tri_[9 * s];
-          double d = closest_on_triangle(q, t, t + 3, t + 6, tmp);
-          std::int64_t f = order_[s];
-          if (d < best || (d == best && f < best_face)) {
-            best = d, best_face = f, best_slot = s;
-            std::copy(tmp, tmp + 3, bp);
-          }
-        }
-        continue;
-      }
-      std::int32_t a = id + 1, b = nd.first;
-      double da = box_sq(q, nodes_[a].lo, nodes_[a].hi), db = box_sq(q, nodes_[b].lo, nodes_[b].hi);
-      if (da > db) std::swap(a, b), std::swap(da, db);
-      if (db <= best) stack[top++] = {b, db};  // farther child last out
-      if (da <= best) stack[top++] = {a, da};
-    }
-    prev = best_slot;
+    double bp[3];
+    sq[i] = nearest(queries + 3 * i, prev, bp, &face[i], &prev);
     if (bary) {
-      const double* t = &tri_[9 * best_slot];
+      const double* t = &tri_[9 * prev];
       barycentric(bp, t, t + 3, t + 6, bary + 3 * i);
     }
-    face[i] = best_face;
     std::copy(bp, bp + 3, point + 3 * i);
-    sq[i] = best;
   }
+}
+
+double TriangleBVH::nearest(const double* q, std::int32_t hint, double* point, std::int64_t* face,
+                            std::int32_t* slot) const {
+  std::pair<std::int32_t, double> stack[kStack];  // (node, squared distance to its box)
+  double best = kInf, tmp[3], bp[3] = {0, 0, 0};
+  std::int64_t best_face = std::numeric_limits<std::int64_t>::max();
+  std::int32_t best_slot = -1;
+  if (hint >= 0) {  // a neighbour's face: an upper bound that prunes most of the tree
+    best = closest_on_triangle(q, &tri_[9 * hint], &tri_[9 * hint + 3], &tri_[9 * hint + 6], bp);
+    best_face = order_[hint];
+    best_slot = hint;
+  }
+  int top = 0;
+  stack[top++] = {0, box_sq(q, nodes_[0].lo, nodes_[0].hi)};
+  while (top) {
+    auto [id, dd] = stack[--top];
+    if (dd > best) continue;
+    const Node& nd = nodes_[id];
+    if (nd.count > 0) {
+      for (std::int32_t s = nd.first; s < nd.first + nd.count; ++s) {
+        const double* t = &tri_[9 * s];
+        double d = closest_on_triangle(q, t, t + 3, t + 6, tmp);
+        std::int64_t f = order_[s];
+        if (d < best || (d == best && f < best_face)) {
+          best = d, best_face = f, best_slot = s;
+          std::copy(tmp, tmp + 3, bp);
+        }
+      }
+      continue;
+    }
+    std::int32_t a = id + 1, b = nd.first;
+    double da = box_sq(q, nodes_[a].lo, nodes_[a].hi), db = box_sq(q, nodes_[b].lo, nodes_[b].hi);
+    if (da > db) std::swap(a, b), std::swap(da, db);
+    if (db <= best) stack[top++] = {b, db};  // farther child last out
+    if (da <= best) stack[top++] = {a, da};
+  }
+  std::copy(bp, bp + 3, point);
+  *face = best_face;
+  *slot = best_slot;
+  return best;
 }
 
 }  // namespace pair_kernels

@@ -42,12 +42,24 @@ class TriangleBVH {
   // The structure: order (n_faces) slot -> face; nodes (n_nodes*2) (first, count) per node.
   void structure(std::int32_t* order, std::int32_t* nodes) const;
 
- private:
+  // The closest point of one query (as closest() for one query). hint: a slot whose triangle
+  // bounds the search first (a neighbouring query's), or -1. Returns the squared distance and
+  // writes the point, its face and its slot.
+  double nearest(const double* q, std::int32_t hint, double* point, std::int64_t* face, std::int32_t* slot) const;
+
+  // Read-only layout for other traversals (the alpha wrap's oracle): nodes depth-first from the
+  // root 0, an inner node's children at id + 1 and `first`; a leaf's triangles are the slots
+  // [first, first + count), corners at triangles()[9 * slot ...], faces order()[slot].
   struct Node {
     double lo[3], hi[3];
     std::int32_t first;  // leaf: first slot; inner: right child (left is this + 1)
     std::int32_t count;  // leaf: triangle count; inner: 0
   };
+  const std::vector<Node>& nodes() const { return nodes_; }
+  const std::vector<std::int32_t>& order() const { return order_; }
+  const double* triangles() const { return tri_.data(); }
+
+ private:
   std::int32_t build(std::vector<std::int32_t>& slots, const std::vector<double>& centroid,
                      const std::vector<double>& lo, const std::vector<double>& hi, std::int32_t begin,
                      std::int32_t end, int depth);

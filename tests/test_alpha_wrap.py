@@ -115,6 +115,53 @@ def test_agrees_with_pymeshlab(case):
     assert abs(ours - theirs) <= 0.01 * theirs, f"{name}: volume {ours} vs pymeshlab {theirs}"
 
 
+def sliver_soup() -> tuple[np.ndarray, np.ndarray]:
+    """Nearly flat and needle triangles, a degenerate one, crossing faces: the cases where
+    floating-point pruning could go wrong."""
+    rng = np.random.default_rng(3)
+    v = rng.uniform(-1, 1, (60, 3))
+    v[20:40, 2] = 1e-9 * rng.standard_normal(20)          # almost coplanar patch
+    v[40:60] = v[:20] + 1e-7 * rng.standard_normal((20, 3))  # needles next to the first vertices
+    f = np.concatenate([rng.integers(0, 60, (120, 3)), [[0, 40, 41], [1, 1, 2], [20, 21, 22]]])
+    f = f[(f[:, 0] != f[:, 1]) | (f[:, 1] != f[:, 2])]
+    return v, f
+
+
+@pytest.mark.parametrize("name", ["capsule_soup", "non_manifold", "slivers", "capsule_tiny", "capsule_huge",
+                                  "xbot"])
+def test_bvh_oracle_answers_as_cgal(name):
+    """Every query of a wrap put to both oracles: the same intersection answers, closest points
+    at the same distance up to rounding, at any scale."""
+    if name == "slivers":
+        v, f = sliver_soup()
+    elif name == "xbot":
+        from conftest import REALDATA
+
+        path = REALDATA / "characters" / "Xbot.glb"
+        if not path.exists():
+            pytest.skip(f"real data not present: {path}")
+        from datagen.assets.loader import load_character
+
+        c = load_character(path)
+        v, f = c.vertices, c.faces
+    else:
+        v, f = CASES[name.split("_")[0] + "_soup" if name.startswith("capsule") else name]()
+        v = np.asarray(v, float) * {"capsule_tiny": 1e-6, "capsule_huge": 1e6}.get(name, 1.0)
+    a = cgal_wrap.oracle_agreement(v, f, ALPHA, OFFSET)
+    assert a["cells"] > 100 and a["balls"] > 100 and a["closest"] > 10, a
+    assert a["cells_differ"] == 0 and a["balls_differ"] == 0, a
+    assert a["closest_gap"] <= 1e-12 * diag(np.asarray(v, float)), a
+
+
+def test_both_oracles_wrap_validly():
+    v, f = capsule_soup()
+    for oracle in ("bvh", "aabb"):
+        wv, wf = alpha_wrap(v, f, ALPHA, OFFSET, oracle=oracle)
+        assert_valid_manifold(wv, wf)
+    with pytest.raises(ValueError, match="oracle must be"):
+        alpha_wrap(v, f, oracle="kd")
+
+
 def test_relative_equals_absolute():
     v, f = capsule_soup()
     d = diag(v)
