@@ -1,8 +1,9 @@
 """cgal_wrap.alpha_wrap vs pymeshlab's generate_alpha_wrap, side by side in one run.
 
 Same meshes, same percentages (alpha 2 %, offset 0.1 % of the bbox diagonal), alternating,
-median of 5, each timing including its array conversion. Peak memory of each is measured in a
-fresh child process (ru_maxrss growth over the call). Thread scaling: 4 wraps on 2 threads vs
+median of 5, each timing including its array conversion; ours with its default oracle (the
+project's BVH, ``oracle="bvh"``) and with CGAL's own (``oracle="aabb"``, what it used before). Peak memory of each is measured in a
+fresh child process (ru_maxrss growth over the call). Thread scaling: 8 wraps on 2 threads vs
 on 1 thread (proves the GIL is released).
 
     python bench/alpha_wrap.py
@@ -53,6 +54,12 @@ def ours(v, f):
     return alpha_wrap(v, f, ALPHA, OFFSET)
 
 
+def ours_aabb(v, f):
+    from cgal_wrap import alpha_wrap
+
+    return alpha_wrap(v, f, ALPHA, OFFSET, oracle="aabb")
+
+
 def meshlab(v, f):
     import pymeshlab
 
@@ -64,7 +71,8 @@ def meshlab(v, f):
     return m.vertex_matrix(), m.face_matrix()
 
 
-METHODS = {"cgal_wrap": ours, "pymeshlab": meshlab}
+METHODS = {"cgal_wrap": ours, "cgal_wrap aabb": ours_aabb, "pymeshlab": meshlab}
+MAX_RATIO = 0.40  # ours vs pymeshlab's time (issue 28)
 
 
 def rss_mb() -> float:
@@ -117,18 +125,18 @@ def main() -> None:
                 faces_out[k] = len(out[1])
         med = {k: statistics.median(t) for k, t in times.items()}
         mem = {k: peak_mb(k, name) for k in METHODS}
-        # thread scaling: 4 wraps on 1 thread vs 2 threads (median of 3)
+        # thread scaling: 8 wraps on 1 thread vs on a warm pool of 2 threads (median of 5)
         scal = []
-        for _ in range(3):
-            t0 = time.perf_counter()
-            for _ in range(4):
-                ours(v, f)
-            t1 = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            with ThreadPoolExecutor(2) as pool:
-                list(pool.map(lambda _: ours(v, f), range(4)))
-            t2 = time.perf_counter() - t0
-            scal.append(t1 / t2)
+        with ThreadPoolExecutor(2) as pool:
+            list(pool.map(lambda _: ours(v, f), range(2)))
+            for _ in range(5):
+                t0 = time.perf_counter()
+                for _ in range(8):
+                    ours(v, f)
+                t1 = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                list(pool.map(lambda _: ours(v, f), range(8)))
+                scal.append(t1 / (time.perf_counter() - t0))
         rows.append((name, len(f), med, faces_out, mem, statistics.median(scal)))
 
     import cgal_wrap
@@ -138,14 +146,18 @@ def main() -> None:
         f"{importlib.metadata.version('pymeshlab')} (bundles its own CGAL). alpha {ALPHA:g}, offset {OFFSET:g} "
         "of the bbox diagonal; median of 5 alternating runs, conversions included.",
         "",
-        "| mesh | faces in | cgal_wrap s | pymeshlab s | ratio (target <= 0.7) | faces out (ours / meshlab) "
-        "| peak MB (ours / meshlab) | 2 threads vs 1 (target >= 1.7) |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| mesh | faces in | cgal_wrap s | cgal_wrap aabb s | pymeshlab s | ratio (target <= {MAX_RATIO:g}) | "
+        "aabb ratio | faces out (ours / aabb / meshlab) | peak MB (ours / aabb / meshlab) | "
+        "2 threads vs 1 (target >= 1.7) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, nf, med, fo, mem, sc in rows:
-        body.append(f"| {name} | {nf} | {med['cgal_wrap']:.3f} | {med['pymeshlab']:.3f} | "
-                    f"{med['cgal_wrap'] / med['pymeshlab']:.2f}x | {fo['cgal_wrap']} / {fo['pymeshlab']} | "
-                    f"{mem['cgal_wrap']:.0f} / {mem['pymeshlab']:.0f} | {sc:.2f}x |")
+        ratio = med["cgal_wrap"] / med["pymeshlab"]
+        body.append(f"| {name} | {nf} | {med['cgal_wrap']:.3f} | {med['cgal_wrap aabb']:.3f} | {med['pymeshlab']:.3f} | "
+                    f"{ratio:.2f}x {'met' if ratio <= MAX_RATIO else '**MISSED**'} | "
+                    f"{med['cgal_wrap aabb'] / med['pymeshlab']:.2f}x | "
+                    f"{fo['cgal_wrap']} / {fo['cgal_wrap aabb']} / {fo['pymeshlab']} | "
+                    f"{mem['cgal_wrap']:.0f} / {mem['cgal_wrap aabb']:.0f} / {mem['pymeshlab']:.0f} | {sc:.2f}x |")
     write_section("alpha wrap", "\n".join(body), "python bench/alpha_wrap.py")
 
 

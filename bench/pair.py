@@ -11,10 +11,11 @@ Per character: ``make_source`` once and ``make_pair`` for the 4 targets (``Stage
 the stages, CPU seconds: the machine may be shared), then ``write_shard`` of the 4 records into a
 temporary folder; best of ``REPS`` repetitions by total time (every stage reported from that one
 repetition). The same at 8 and 16 targets per source (pairs/s/core and everything but the wrap
-per pair). The naive peer pipeline (``bench/pair_peer.py``: pymeshlab's alpha wrap, trimesh's
-sampling and closest points, fpsample, libigl's fast winding number for the outer targets, an
-in-place numpy continuation, pyarrow's default write) makes the same records from the same
-inputs, timed alternately with ours (CPU seconds, one core). The dense case: Xbot subdivided to
+per pair). The peer pipelines (``bench/pair_peer.py``: pymeshlab's alpha wrap, trimesh's
+sampling, trimesh's closest points (naive) or libigl's (competent), fpsample, libigl's fast winding
+number for the outer targets, an in-place numpy continuation, pyarrow's default write) make the
+same records from the same inputs, timed alternately with ours (CPU seconds, one core), at 4, 8
+and 16 targets per source. The dense case: Xbot subdivided to
 4x and 16x its faces (the same surface), each level in a fresh process (its peak RSS alone):
 wrap, closest points of the source samples, everything but the wrap per pair, and the exactness
 checks on the full-resolution mesh; and how far the wrap moves when its input moves by a fraction
@@ -108,7 +109,8 @@ SEED = 0
 # targets (issues 5 and 19), never loosened
 MAX_REST_S = 0.05      # everything but the wrap, per pair, the shard write included
 MIN_PAIRS_PER_S = 5.5  # including the wrap and the shard write, one core, Xbot at 4 targets
-MIN_PEER_SPEEDUP = 4.0  # pairs/s against the naive peer pipeline
+MIN_PEER_SPEEDUP = {"naive": 4.0, "competent": 5.0}  # pairs/s against the peer pipelines (issues 19, 28)
+PEERS = {"naive": "trimesh", "competent": "igl"}  # peer pipeline -> its closest points
 MAX_RSS_MB = 400.0     # peak RSS of a worker on Xbot
 MAX_DENSE_RATIO = 2.0  # everything per pair at 786k faces vs 49k
 MIN_CLOSEST_SPEEDUP = 8.0
@@ -432,41 +434,45 @@ def rate_rows(params) -> list[str]:
 
 
 def peer_pipeline_rows(params) -> list[str]:
-    """Markdown rows: ours (make_source, make_pair, write_shard) vs the naive peer pipeline
-    (bench/pair_peer.py) on the same character and poses, N_TARGETS per source, alternately,
-    PEER_REPS each; pairs/s from CPU seconds incl. wrap and write. Both shards validate."""
+    """Markdown rows: ours (make_source, make_pair, write_shard) vs the peer pipelines
+    (bench/pair_peer.py: naive, trimesh's closest points; competent, libigl's) on the same character
+    and poses, at TARGET_COUNTS targets per source, alternately, PEER_REPS each; pairs/s from CPU
+    seconds incl. wrap and write. Every shard validates."""
     from datagen.shards.validate import validate_shard
 
     rows = []
     meta = SchemaMeta(params.n_points, params.n_anchors, params.n_completion, "float32", "bench")
-    for label, c, poses, _ in load_inputs():
-        skinner = Skinner(c, params.skinning)
-        skinner.hidden_faces()
-        hidden = pair_peer.peer_hidden_faces(c)  # once per character, as ours: not counted
+    for k in TARGET_COUNTS:
+        for label, c, poses, _ in load_inputs(k):
+            skinner = Skinner(c, params.skinning)
+            skinner.hidden_faces()
+            hidden = pair_peer.peer_hidden_faces(c)  # once per character, as ours: not counted
 
-        def ids_of(i):
-            return {"pair_id": f"peer-{i}", "split": "train", "character": c.name, "source_motion": "bench",
-                    "source_frame": 0, "target_motion": "bench", "target_frame": i}
+            def ids_of(i):
+                return {"pair_id": f"peer-{i}", "split": "train", "character": c.name, "source_motion": "bench",
+                        "source_frame": 0, "target_motion": "bench", "target_frame": i}
 
-        ours, peer, problems = [], [], []
-        with tempfile.TemporaryDirectory(prefix="bench-pair-") as tmp:
-            run_source(skinner, poses, params, Path(tmp))  # warm-up
-            for _ in range(PEER_REPS):
-                ours.append(run_source(skinner, poses, params, Path(tmp))["total"])
-                problems += validate_shard(Path(tmp) / "shard-00000.parquet")
-                seconds, records = pair_peer.peer_pairs(c, poses, params, hidden, SEED, ids_of)
-                write = pair_peer.peer_write(records, meta, Path(tmp) / "peer.parquet")
-                peer.append((sum(seconds.values()) + write, seconds, write))
-                problems += validate_shard(Path(tmp) / "peer.parquet")
-        k = len(poses.rotations) - 1
-        t_ours = min(ours)
-        t_peer, st, write = min(peer, key=lambda x: x[0])
-        ratio = (k / t_ours) / (k / t_peer)
-        stages = ", ".join(f"{name} {v:.2f}" for name, v in st.items())
-        rows.append(f"| {label} | {k / t_ours:.2f} | {k / t_peer:.2f} ({stages}, write {write:.2f} s) | {ratio:.1f}x | "
-                    f">= {MIN_PEER_SPEEDUP:g}x | {verdict(ratio >= MIN_PEER_SPEEDUP)} | "
-                    f"{'both validate' if not problems else f'{len(problems)} problems: {problems[0]}'} |")
-        print(rows[-1], flush=True)
+            ours, peer, problems = [], {name: [] for name in PEERS}, []
+            with tempfile.TemporaryDirectory(prefix="bench-pair-") as tmp:
+                run_source(skinner, poses, params, Path(tmp))  # warm-up
+                for _ in range(PEER_REPS):
+                    ours.append(run_source(skinner, poses, params, Path(tmp))["total"])
+                    problems += validate_shard(Path(tmp) / "shard-00000.parquet")
+                    for name, closest in PEERS.items():
+                        seconds, records = pair_peer.peer_pairs(c, poses, params, hidden, SEED, ids_of, closest)
+                        write = pair_peer.peer_write(records, meta, Path(tmp) / "peer.parquet")
+                        peer[name].append((sum(seconds.values()) + write, seconds, write))
+                        problems += validate_shard(Path(tmp) / "peer.parquet")
+            t_ours = min(ours)
+            for name in PEERS:
+                t_peer, st, write = min(peer[name], key=lambda x: x[0])
+                ratio = t_peer / t_ours
+                stages = ", ".join(f"{stage} {v:.2f}" for stage, v in st.items())
+                target = MIN_PEER_SPEEDUP[name]
+                rows.append(f"| {label} | {k} | {name} | {k / t_ours:.2f} | {k / t_peer:.2f} ({stages}, write {write:.2f} s) "
+                            f"| {ratio:.1f}x | >= {target:g}x | {verdict(ratio >= target)} | "
+                            f"{'all validate' if not problems else f'{len(problems)} problems: {problems[0]}'} |")
+                print(rows[-1], flush=True)
     return rows
 
 
@@ -643,12 +649,16 @@ def main(argv: list[str]) -> int:
         "|---|---|---|---|---|---|",
         *rates_md,
         "",
-        f"End to end against the naive peer pipeline (bench/pair_peer.py), same character and poses, "
-        f"{N_TARGETS} targets per source, one core, CPU seconds incl. wrap and shard write, alternately "
-        f"(best of {PEER_REPS}); the peer's stage seconds for the whole source:",
+        "End to end against the peer pipelines (bench/pair_peer.py: the naive one with trimesh's closest "
+        "points, the competent one with libigl's AABB closest points, otherwise the same: pymeshlab's wrap, "
+        "trimesh sampling, fpsample, libigl's winding numbers for the outer targets, numpy's continuation, "
+        "pyarrow's write), same character and poses, 4, 8 and 16 targets per source, one core, CPU seconds "
+        f"incl. wrap and shard write, alternately (best of {PEER_REPS}); the peer's stage seconds for the "
+        "whole source:",
         "",
-        "| character | ours pairs/s | naive peer pairs/s (stage s) | ours vs peer | target | verdict | records |",
-        "|---|---|---|---|---|---|---|",
+        "| character | targets per source | peer | ours pairs/s | peer pairs/s (stage s) | ours vs peer | target | "
+        "verdict | records |",
+        "|---|---|---|---|---|---|---|---|---|",
         *pipeline_md,
         "",
         "Dense meshes: Xbot with every face split in four 0, 1, 2 times (same surface; skin weights of a "

@@ -1,10 +1,11 @@
-"""The naive peer pipeline of bench/pair.py, and the dense (subdivided) characters of its dense case.
+"""The peer pipelines of bench/pair.py, and the dense (subdivided) characters of its dense case.
 
 The peer is the pipeline a user assembles from the usual libraries on the same inputs, making the
 same arrays (a ``PairRecord`` per pair, the shard schema): pymeshlab's ``generate_alpha_wrap``
 (same alpha and offset, fractions of the bounding-box diagonal), ``trimesh.sample.sample_surface``,
-``trimesh.proximity.closest_point`` for the correspondences (barycentric coordinates by
-``trimesh.triangles.points_to_barycentric``), ``fpsample``'s bucket FPS, the targets on the outer
+``trimesh.proximity.closest_point`` for the correspondences (the naive peer) or libigl's
+``point_mesh_squared_distance`` (its AABB tree: the competent peer), barycentric coordinates by
+``trimesh.triangles.points_to_barycentric``, ``fpsample``'s bucket FPS, the targets on the outer
 surface by rejection with libigl's ``fast_winding_number`` (its default accuracy) on the faces not
 hidden at the bind pose, the anchor transfer by numpy SVD (Kabsch), an in-place numpy
 continuation (distances to the seeds by scipy's cKDTree, then argmax / minimum over every point),
@@ -103,9 +104,32 @@ def _rotations(tri_s, tri_t):
     return kabsch(frame(tri_s), frame(tri_t))
 
 
-def peer_pairs(c, poses, params: PairParams, hidden: np.ndarray, seed: int, ids_of) -> tuple[dict, list]:
-    """The naive pipeline for one source (poses[0]) and its targets (poses[1:]): CPU seconds per
-    stage and the PairRecords. ``ids_of(i)`` gives the identity fields of target i."""
+def _closest_trimesh(v, faces, pts):
+    import trimesh
+
+    clean = trimesh.Trimesh(v, faces, process=False)
+    cp, _, tri = trimesh.proximity.closest_point(clean, pts)
+    return tri, trimesh.triangles.points_to_barycentric(clean.triangles[tri], cp)
+
+
+def _closest_igl(v, faces, pts):
+    import igl
+    import trimesh
+
+    _, tri, cp = igl.point_mesh_squared_distance(np.asarray(pts, np.float64), np.asarray(v, np.float64), faces)
+    tri = np.asarray(tri, np.int64)
+    return tri, trimesh.triangles.points_to_barycentric(np.asarray(v, np.float64)[faces[tri]], np.asarray(cp))
+
+
+CLOSEST = {"trimesh": _closest_trimesh, "igl": _closest_igl}
+
+
+def peer_pairs(c, poses, params: PairParams, hidden: np.ndarray, seed: int, ids_of,
+               closest: str = "trimesh") -> tuple[dict, list]:
+    """The peer pipeline for one source (poses[0]) and its targets (poses[1:]): CPU seconds per
+    stage and the PairRecords. ``ids_of(i)`` gives the identity fields of target i. ``closest``:
+    the correspondences' closest points by trimesh (``trimesh.proximity.closest_point``, the naive
+    peer) or libigl (``igl.point_mesh_squared_distance``, its AABB tree: the competent peer)."""
     import fpsample
 
     t = StageTimer(clock=time.process_time)
@@ -124,11 +148,7 @@ def peer_pairs(c, poses, params: PairParams, hidden: np.ndarray, seed: int, ids_
     with t("sample"):
         pts, nrm = _sample(wv, wf, params.n_points, seed)
     with t("correspond"):
-        import trimesh
-
-        clean = trimesh.Trimesh(v, faces, process=False)
-        cp, _, tri = trimesh.proximity.closest_point(clean, pts)
-        bary = trimesh.triangles.points_to_barycentric(clean.triangles[tri], cp)
+        tri, bary = CLOSEST[closest](v, faces, pts)
         bone = correspond.blend_skin(c.skin_joints, c.skin_weights, faces, tri, bary, c.n_joints, top=1)[0][:, 0]
     with t("fps"):
         start = int(rng.integers(params.n_points))

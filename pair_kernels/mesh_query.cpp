@@ -143,20 +143,22 @@ TriangleBVH::TriangleBVH(const double* vertices, std::int64_t n_vertices, const 
     : n_vertices_(n_vertices), n_faces_(n_faces), faces_(faces, faces + 3 * n_faces) {
   if (n_faces < 1) throw std::invalid_argument("mesh has no faces");
   if (n_faces > std::numeric_limits<std::int32_t>::max() / 2) throw std::invalid_argument("too many faces");
-  std::vector<double> centroid(3 * n_faces), lo(3 * n_faces), hi(3 * n_faces);
-  for (std::int64_t f = 0; f < n_faces; ++f)
+  std::vector<Prim> prims(n_faces);
+  for (std::int64_t f = 0; f < n_faces; ++f) {
+    Prim& p = prims[f];
+    p.face = static_cast<std::int32_t>(f);
     for (int c = 0; c < 3; ++c) {
       double x = vertices[3 * faces[3 * f] + c], y = vertices[3 * faces[3 * f + 1] + c],
              z = vertices[3 * faces[3 * f + 2] + c];
-      lo[3 * f + c] = std::min({x, y, z});
-      hi[3 * f + c] = std::max({x, y, z});
-      centroid[3 * f + c] = 0.5 * (lo[3 * f + c] + hi[3 * f + c]);
+      p.lo[c] = std::min({x, y, z});
+      p.hi[c] = std::max({x, y, z});
+      p.centroid[c] = 0.5 * (p.lo[c] + p.hi[c]);
     }
-  std::vector<std::int32_t> slots(n_faces);
-  std::iota(slots.begin(), slots.end(), 0);
+  }
   nodes_.reserve(2 * n_faces / kLeafSize + 2);
-  build(slots, centroid, lo, hi, 0, static_cast<std::int32_t>(n_faces), 0);
-  order_ = std::move(slots);
+  build(prims, 0, static_cast<std::int32_t>(n_faces), 0);
+  order_.resize(n_faces);
+  for (std::int64_t s = 0; s < n_faces; ++s) order_[s] = prims[s].face;
   tri_.resize(9 * n_faces);
   refit(vertices);
 }
@@ -210,9 +212,7 @@ void TriangleBVH::structure(std::int32_t* order, std::int32_t* nodes) const {
   for (std::size_t i = 0; i < nodes_.size(); ++i) nodes[2 * i] = nodes_[i].first, nodes[2 * i + 1] = nodes_[i].count;
 }
 
-std::int32_t TriangleBVH::build(std::vector<std::int32_t>& slots, const std::vector<double>& centroid,
-                                const std::vector<double>& lo, const std::vector<double>& hi, std::int32_t begin,
-                                std::int32_t end, int depth) {
+std::int32_t TriangleBVH::build(std::vector<Prim>& prims, std::int32_t begin, std::int32_t end, int depth) {
   std::int32_t id = static_cast<std::int32_t>(nodes_.size());
   nodes_.push_back(Node{});
   std::int32_t count = end - begin;
@@ -224,37 +224,44 @@ std::int32_t TriangleBVH::build(std::vector<std::int32_t>& slots, const std::vec
   double clo[3] = {kInf, kInf, kInf}, chi[3] = {-kInf, -kInf, -kInf};
   for (std::int32_t i = begin; i < end; ++i)
     for (int c = 0; c < 3; ++c) {
-      double v = centroid[3 * slots[i] + c];
+      double v = prims[i].centroid[c];
       clo[c] = std::min(clo[c], v), chi[c] = std::max(chi[c], v);
     }
-  // binned SAH over the three axes; ties -> the first axis / lowest bin (deterministic)
+  // binned SAH over the three axes (one pass over the triangles, in slot order); ties -> the
+  // first axis / lowest bin (deterministic)
+  std::array<std::array<Box, kBins>, 3> bins;
+  std::array<std::array<std::int32_t, kBins>, 3> n{};
+  double scale[3];
+  for (int axis = 0; axis < 3; ++axis) {
+    double extent = chi[axis] - clo[axis];
+    scale[axis] = extent > 0.0 ? kBins / extent : 0.0;
+  }
+  for (std::int32_t i = begin; i < end; ++i) {
+    const Prim& p = prims[i];
+    for (int axis = 0; axis < 3; ++axis) {
+      if (!(scale[axis] > 0.0)) continue;
+      int b = std::min(kBins - 1, static_cast<int>((p.centroid[axis] - clo[axis]) * scale[axis]));
+      bins[axis][b].add(p.lo, p.hi);
+      ++n[axis][b];
+    }
+  }
   double best_cost = kInf;
   int best_axis = -1, best_bin = -1;
   for (int axis = 0; axis < 3; ++axis) {
-    double extent = chi[axis] - clo[axis];
-    if (!(extent > 0.0)) continue;
-    std::array<Box, kBins> bins;
-    std::array<std::int32_t, kBins> n{};
-    double scale = kBins / extent;
-    for (std::int32_t i = begin; i < end; ++i) {
-      std::int32_t f = slots[i];
-      int b = std::min(kBins - 1, static_cast<int>((centroid[3 * f + axis] - clo[axis]) * scale));
-      bins[b].add(&lo[3 * f], &hi[3 * f]);
-      ++n[b];
-    }
+    if (!(scale[axis] > 0.0)) continue;
     std::array<double, kBins> left_cost{};
     Box acc;
     std::int32_t acc_n = 0;
     for (int b = 0; b < kBins - 1; ++b) {
-      acc.add(bins[b].lo, bins[b].hi);
-      acc_n += n[b];
+      acc.add(bins[axis][b].lo, bins[axis][b].hi);
+      acc_n += n[axis][b];
       left_cost[b] = acc_n ? acc.area() * acc_n : 0.0;
     }
     acc = Box{};
     acc_n = 0;
     for (int b = kBins - 1; b > 0; --b) {
-      acc.add(bins[b].lo, bins[b].hi);
-      acc_n += n[b];
+      acc.add(bins[axis][b].lo, bins[axis][b].hi);
+      acc_n += n[axis][b];
       double cost = left_cost[b - 1] + acc.area() * acc_n;
       std::int32_t left_n = count - acc_n;
       if (left_n > 0 && acc_n > 0 && cost < best_cost) best_cost = cost, best_axis = axis, best_bin = b;
@@ -264,14 +271,14 @@ std::int32_t TriangleBVH::build(std::vector<std::int32_t>& slots, const std::vec
   if (best_axis < 0 || depth >= kMaxSahDepth) {  // centroids at one point, or deep: halves
     mid = begin + count / 2;
   } else {
-    double scale = kBins / (chi[best_axis] - clo[best_axis]);
-    auto it = std::stable_partition(slots.begin() + begin, slots.begin() + end, [&](std::int32_t f) {
-      return std::min(kBins - 1, static_cast<int>((centroid[3 * f + best_axis] - clo[best_axis]) * scale)) < best_bin;
+    double lo_axis = clo[best_axis], s = scale[best_axis];
+    auto it = std::stable_partition(prims.begin() + begin, prims.begin() + end, [&](const Prim& p) {
+      return std::min(kBins - 1, static_cast<int>((p.centroid[best_axis] - lo_axis) * s)) < best_bin;
     });
-    mid = static_cast<std::int32_t>(it - slots.begin());
+    mid = static_cast<std::int32_t>(it - prims.begin());
   }
-  build(slots, centroid, lo, hi, begin, mid, depth + 1);
-  std::int32_t right = build(slots, centroid, lo, hi, mid, end, depth + 1);
+  build(prims, begin, mid, depth + 1);
+  std::int32_t right = build(prims, mid, end, depth + 1);
   nodes_[id].first = right;
   nodes_[id].count = 0;
   return id;

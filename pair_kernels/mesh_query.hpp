@@ -60,9 +60,11 @@ class TriangleBVH {
   const double* triangles() const { return tri_.data(); }
 
  private:
-  std::int32_t build(std::vector<std::int32_t>& slots, const std::vector<double>& centroid,
-                     const std::vector<double>& lo, const std::vector<double>& hi, std::int32_t begin,
-                     std::int32_t end, int depth);
+  struct Prim {  // a triangle's bounds while building, kept in slot order
+    double centroid[3], lo[3], hi[3];
+    std::int32_t face;
+  };
+  std::int32_t build(std::vector<Prim>& prims, std::int32_t begin, std::int32_t end, int depth);
   void load_triangles(const double* vertices);
   void check_structure() const;
 
