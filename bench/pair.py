@@ -194,12 +194,14 @@ def run_source(skinner: Skinner, poses: Pose, params: PairParams, out_dir: Path)
                "source_motion": "bench", "source_frame": 0, "target_motion": "bench", "target_frame": i}
         targets.append(make_target(skinner, src, one_pose(poses, i), params, rng, ids, t_tgt))
     records = make_pairs(skinner, src, targets, params, t_tgt)
-    t1 = time.process_time()
+    t_pairs = time.process_time()
     meta = SchemaMeta(params.n_points, params.n_anchors, params.n_completion, "float32", "bench")
+    (out_dir / "shard-00000.parquet").unlink(missing_ok=True)  # a build writes new shards: no file replaced
+    t1 = time.process_time()
     info = write_shard(records, out_dir / "shard-00000.parquet", meta)
     t2 = time.process_time()
-    return {"source": dict(t_src.seconds), "targets": dict(t_tgt.seconds), "pairs_s": t1 - t0,
-            "write": t2 - t1, "total": t2 - t0, "src": src, "bytes": info.bytes, "records": records,
+    return {"source": dict(t_src.seconds), "targets": dict(t_tgt.seconds), "pairs_s": t_pairs - t0,
+            "write": t2 - t1, "total": t_pairs - t0 + t2 - t1, "src": src, "bytes": info.bytes, "records": records,
             "k": len(records)}
 
 

@@ -45,8 +45,8 @@ void check_faces(const In<std::int64_t, -1, 3>& faces, std::int64_t n_vertices) 
       fail("faces: index " + std::to_string(f[i]) + " outside [0, " + std::to_string(n_vertices) + ")");
 }
 
-void check_index(const std::int64_t* idx, std::size_t n, std::int64_t bound, const char* name,
-                 const char* bound_name) {
+template <class I>
+void check_index(const I* idx, std::size_t n, std::int64_t bound, const char* name, const char* bound_name) {
   for (std::size_t i = 0; i < n; ++i)
     if (idx[i] < 0 || idx[i] >= bound)
       fail(std::string(name) + ": index " + std::to_string(idx[i]) + " outside [0, " + bound_name + "=" +
@@ -341,6 +341,23 @@ NB_MODULE(_pair_kernels, m) {
       },
       nb::arg("mats"), nb::arg("points"), nb::arg("idx") = nb::none(), nb::arg("float32") = false,
       "out[i] = mats[idx[i]] (mats[0] without idx) applied to points[i] -> (n, 3) float64 (float32 when asked).");
+
+  m.def(
+      "transform_f32",
+      [](In<double, -1, 4, 4> mats, In<float, -1, 3> points, In<std::int32_t, -1> idx) {
+        std::size_t n = points.shape(0);
+        if (idx.shape(0) != n) fail("idx and points must hold one row per point");
+        check_index(idx.data(), n, static_cast<std::int64_t>(mats.shape(0)), "idx", "mats");
+        auto out = empty<float>({n, 3});
+        {
+          nb::gil_scoped_release release;
+          transform<float, float, std::int32_t>(mats.data(), idx.data(), points.data(), static_cast<std::int64_t>(n),
+                                                out.data());
+        }
+        return out;
+      },
+      nb::arg("mats"), nb::arg("points"), nb::arg("idx"),
+      "transform(mats, points, idx, float32=True) of float32 points and int32 indices, without widening copies.");
 
   m.def(
       "transformed_bounds",

@@ -157,17 +157,20 @@ void dominant_joint(const std::int64_t* joints, const double* weights, std::int6
   }
 }
 
-template <class T>
-void transform(const double* mats, const std::int64_t* idx, const double* points, std::int64_t n, T* out) {
+template <class T, class P, class I>
+void transform(const double* mats, const I* idx, const P* points, std::int64_t n, T* out) {
   for (std::int64_t i = 0; i < n; ++i) {
-    const double* m = mats + (idx ? 16 * idx[i] : 0);
-    const double* p = points + 3 * i;
+    const double* m = mats + (idx ? 16 * static_cast<std::int64_t>(idx[i]) : 0);
+    const double p[3] = {static_cast<double>(points[3 * i]), static_cast<double>(points[3 * i + 1]),
+                         static_cast<double>(points[3 * i + 2])};
     for (int r = 0; r < 3; ++r)
       out[3 * i + r] = static_cast<T>(m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3]);
   }
 }
 template void transform<double>(const double*, const std::int64_t*, const double*, std::int64_t, double*);
 template void transform<float>(const double*, const std::int64_t*, const double*, std::int64_t, float*);
+template void transform<float, float, std::int32_t>(const double*, const std::int32_t*, const float*, std::int64_t,
+                                                    float*);
 
 void transformed_bounds(const double* m, const double* points, std::int64_t n, double* lo, double* hi) {
   for (int r = 0; r < 3; ++r) lo[r] = std::numeric_limits<double>::infinity(), hi[r] = -lo[r];

@@ -19,9 +19,10 @@ void dominant_joint(const std::int64_t* joints, const double* weights, std::int6
 
 // out[i] = mats[idx[i]] (4x4 affine, row-major) applied to points[i]; idx null: mats[0] for all.
 // Each coordinate is m[r][0] x + m[r][1] y + m[r][2] z + m[r][3], summed in that order. T is
-// the output type (float32 outputs are rounded from the float64 result).
-template <class T>
-void transform(const double* mats, const std::int64_t* idx, const double* points, std::int64_t n, T* out);
+// the output type (float32 outputs are rounded from the float64 result); P and I the points' and
+// indices' types (float32 points are widened exactly, so the result is the float64 one's).
+template <class T, class P = double, class I = std::int64_t>
+void transform(const double* mats, const I* idx, const P* points, std::int64_t n, T* out);
 
 // the bounding box (lo[3], hi[3]) of transform(m, points) without storing it
 void transformed_bounds(const double* m, const double* points, std::int64_t n, double* lo, double* hi);

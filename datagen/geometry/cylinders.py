@@ -150,12 +150,16 @@ def carry_projections(source_proj: np.ndarray, rigid: np.ndarray, source_bone: n
     readers call this same function on the same stored values, so a shard's ``target_proj`` is the
     same bits wherever it is read.
     """
-    p = np.ascontiguousarray(source_proj, dtype=np.float64).reshape(-1, 3)
     r = np.ascontiguousarray(rigid, dtype=np.float64)
-    b = np.ascontiguousarray(source_bone, dtype=np.int64).reshape(-1)
+    fast = np.dtype(dtype) == np.float32 and np.asarray(source_proj).dtype == np.float32 and \
+        np.asarray(source_bone).dtype == np.int32  # the stored dtypes: widened inside, exactly
+    p = np.ascontiguousarray(source_proj, dtype=np.float32 if fast else np.float64).reshape(-1, 3)
+    b = np.ascontiguousarray(source_bone, dtype=np.int32 if fast else np.int64).reshape(-1)
     if r.ndim != 3 or r.shape[1:] != (4, 4) or len(b) != len(p):
         raise ValueError(f"carry_projections: source_proj {p.shape}, rigid {r.shape}, source_bone {b.shape}: "
                          "expected (n, 3), (k, 4, 4), (n,)")
+    if fast:
+        return np.asarray(_pair_kernels.transform_f32(r, p, b))
     out = _pair_kernels.transform(r, p, b, float32=np.dtype(dtype) != np.float64)
     return np.asarray(out).astype(dtype, copy=False)
 

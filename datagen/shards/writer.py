@@ -183,14 +183,6 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _commit(tmp: Path, path: Path) -> None:
-    """fsync ``tmp``, rename it onto ``path``, fsync the directory."""
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-
-
 @contextmanager
 def _named(path: Path):
     """Errors of writes name ``path`` (``write``, ``fsync`` and pyarrow's errors name no file)."""
@@ -211,7 +203,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         with _named(tmp):
             with open(tmp, "wb") as f:
                 f.write(data)
-            _commit(tmp, path)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+            _fsync_dir(path.parent)
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -239,27 +234,25 @@ def _write_parquet_atomic(table: pa.Table, path: Path, groups: list[int], task_h
         if leaf == field.name:
             scalars.append(field.name)
     strings = [_leaf_paths(f.type, f.name)[0] for f in table.schema if pa.types.is_string(_leaf_paths(f.type, f.name)[1])]
+    # encoded in memory (a shard is tens of MB at most), hashed from that buffer, written once
+    sink = pa.BufferOutputStream()
+    with pq.ParquetWriter(
+        sink, table.schema, compression="zstd", compression_level=ZSTD_LEVEL,
+        use_byte_stream_split=floats or False, use_dictionary=strings or False,
+        write_statistics=scalars or False,  # min/max of 200k-value lists cost footer bytes, help nobody
+    ) as writer:
+        start = 0
+        for g in groups:
+            writer.write_table(table.slice(start, g), row_group_size=g)
+            start += g
+        if not groups:
+            writer.write_table(table)
+    data = sink.getvalue()
+    info = ShardInfo(table.num_rows if rows is None else rows, data.size, hashlib.sha256(data).hexdigest(), path,
+                     task_hash)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_path(path)
-    try:
-        with _named(tmp):
-            with pq.ParquetWriter(
-                tmp, table.schema, compression="zstd", compression_level=ZSTD_LEVEL,
-                use_byte_stream_split=floats or False, use_dictionary=strings or False,
-                write_statistics=scalars or False,  # min/max of 200k-value lists cost footer bytes, help nobody
-            ) as writer:
-                start = 0
-                for g in groups:
-                    writer.write_table(table.slice(start, g), row_group_size=g)
-                    start += g
-                if not groups:
-                    writer.write_table(table)
-            info = ShardInfo(table.num_rows if rows is None else rows, tmp.stat().st_size, sha256_file(tmp), path,
-                             task_hash)
-            _commit(tmp, path)
-            info = info._replace(identity=file_identity(path))
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_write_bytes(path, data)
+    info = info._replace(identity=file_identity(path))
     return info
 
 
