@@ -8,12 +8,14 @@ Pairs: Xbot (realdata) with SOURCES sources of 4 targets each from ``mixamo_test
 folder and run in a child process on the same records (pickled as field dicts). Measured:
 
 - bytes per pair on disk, and the shard write (``write_shard``: table, Parquet, sha256, rename)
-  CPU ms per pair, best of WRITE_REPS after a warm-up write, one thread;
+  CPU ms per pair of a new shard (the previous one removed untimed), best of WRITE_REPS after a
+  warm-up write, one thread;
 - reader rows/s, every trainer column, 2 DataLoader workers, batches of 8: schema 1 with its
   ``PairDataset`` + ``DataLoader(batch_size=8, collate_fn=collate)``; schema 2 with
   ``PairDataset(batch_size=8)`` + ``DataLoader(batch_size=None)`` (and, for reference, with
-  DataLoader batching); persistent workers warmed by one epoch, page-cached files, best of
-  READ_REPS epochs, rounds alternating between the two processes;
+  DataLoader batching); COPIES shards of the pairs (distinct files, epochs of COPIES x the pairs),
+  persistent workers warmed by one epoch, page-cached files, best of READ_REPS epochs, rounds
+  alternating between the two processes;
 - shuffle quality: the mean and max number of pairs of one source in a batch of 8 (both
   layouts, the same seed and buffer), against ~1.3 for batches drawn uniformly.
 
@@ -47,6 +49,7 @@ SOURCES = 12
 TARGETS = 4
 WRITE_REPS = 7  # after a warm-up write: the first allocates the process's buffers
 READ_REPS = 7
+COPIES = 4  # the reader reads this many shards of the pairs (distinct files): epochs of COPIES x 48 pairs
 BATCH = 8
 TRAINER = None  # every column
 
@@ -68,6 +71,7 @@ out = Path({out!r})
 write_shard(records, out / "train" / "shard-00000.parquet", meta)  # warm-up
 best = None
 for _ in range({write_reps}):
+    (out / "train" / "shard-00000.parquet").unlink()  # a build writes new shards: no file replaced
     t = time.process_time()
     info = write_shard(records, out / "train" / "shard-00000.parquet", meta)
     dt = time.process_time() - t
@@ -87,6 +91,8 @@ for e in range(4):
         counts.append(max(srcs.count(x) for x in set(srcs)))
 print(json.dumps({{"bytes": info.bytes, "write_s": best, "pairs": len(records),
                   "quality": [float(np.mean(counts)), int(max(counts))]}}), flush=True)
+infos = [info] + [write_shard(records, out / "train" / f"shard-{{i:05d}}.parquet", meta) for i in range(1, {copies})]
+write_index(out, {{"train": infos}})
 ds = PairDataset(out, split="train", seed=0)
 dl = DataLoader(ds, batch_size={batch}, num_workers=2, collate_fn=collate, persistent_workers=True)
 def epoch():
@@ -183,7 +189,7 @@ def main() -> None:
         base = export_baseline(tmp / "base")
         (tmp / "records.pkl").write_bytes(pickle.dumps([r.as_dict() for r in records]))
         code = CHILD.format(repo=str(ROOT), base=str(base), records=str(tmp / "records.pkl"), sizes=sizes,
-                            out=str(tmp / "v1"), write_reps=WRITE_REPS, batch=BATCH)
+                            out=str(tmp / "v1"), write_reps=WRITE_REPS, batch=BATCH, copies=COPIES)
         child = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                  text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
         old = json.loads(child.stdout.readline())
@@ -192,11 +198,17 @@ def main() -> None:
         write_shard(records, tmp / "v2" / "train" / "shard-00000.parquet", meta)  # warm-up
         best = None
         for _ in range(WRITE_REPS):
+            (tmp / "v2" / "train" / "shard-00000.parquet").unlink()  # a build writes new shards: no file replaced
             t = time.process_time()
             info = write_shard(records, tmp / "v2" / "train" / "shard-00000.parquet", meta)
             dt = time.process_time() - t
             best = dt if best is None else min(best, dt)
         write_index(tmp / "v2", {"train": [info]})
+        q_new = shuffle_quality(tmp / "v2", True)  # on the one shard: pair ids repeat in the copies
+        q_new_loader = shuffle_quality(tmp / "v2", False)
+        infos = [info] + [write_shard(records, tmp / "v2" / "train" / f"shard-{i:05d}.parquet", meta)
+                          for i in range(1, COPIES)]
+        write_index(tmp / "v2", {"train": infos})
         new = {"bytes": info.bytes, "write_s": best, "pairs": len(records)}
 
         loaders = {
@@ -228,8 +240,6 @@ def main() -> None:
         except subprocess.TimeoutExpired:  # its persistent workers' shutdown: nothing left to measure
             child.kill()
             child.wait()
-        q_new = shuffle_quality(tmp / "v2", True)
-        q_new_loader = shuffle_quality(tmp / "v2", False)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -239,7 +249,8 @@ def main() -> None:
     rows = [
         f"Xbot (realdata), {SOURCES} sources x {TARGETS} targets = {n} pairs, float32, "
         f"{sizes[0]} points, {sizes[1]} anchors, {sizes[2]} completion anchors; schema 1 = the code of "
-        f"{BASELINE_REV} in a child process on the same records.", "",
+        f"{BASELINE_REV} in a child process on the same records; the readers read {COPIES} shards of them "
+        f"({COPIES * n} pairs an epoch).", "",
         "| | schema 1 (a row per pair) | schema 2 (a row per source) | ratio | target | verdict |",
         "|---|---|---|---|---|---|",
         f"| MiB per pair on disk | {old['bytes'] / n / mib:.3f} | {new['bytes'] / n / mib:.3f} | "
