@@ -34,7 +34,7 @@ def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
     relative : bool
       If True, ``alpha`` and ``offset`` are fractions of the input's bounding-box diagonal
       (MeshLab's convention; the paper uses 0.02 and 0.001). If False they are absolute.
-    oracle : "bvh" or "aabb"
+    oracle : "bvh", "aabb" or "checked"
       What answers the wrap's queries about the input. "bvh": the project's triangle hierarchy,
       pruned by conservative floating-point tests, with CGAL's exact predicates deciding every
       triangle left, so the same intersection answers as CGAL's own oracle at a fraction of its
@@ -91,7 +91,7 @@ def oracle_agreement(vertices, faces, alpha: float = 0.02, offset: float = 0.001
     differently (``cells``, ``cells_differ``, ``balls``, ``balls_differ``: the differing counts
     are 0 when bvh's pruning is sound), the number of closest-point queries (``closest``) and
     the largest difference of their distances (``closest_gap``: rounding, as exact ties may
-    pick different points).
+    pick different points), and whether the input's bounding boxes differ (``bbox_differ``).
     """
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)

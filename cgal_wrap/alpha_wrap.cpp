@@ -33,7 +33,10 @@ struct Checked_oracle {
   std::shared_ptr<Agreement> agreement = std::make_shared<Agreement>();
 
   const Geom_traits& geom_traits() const { return bvh.geom_traits(); }
-  CGAL::Bbox_3 bbox() const { return reference->bbox(); }
+  CGAL::Bbox_3 bbox() const {
+    agreement->bbox_differ |= !(bvh.bbox() == reference->bbox());
+    return reference->bbox();
+  }
   template <typename Query>
   bool do_intersect(const Query& q) const {
     const bool answer = reference->do_intersect(q);

@@ -17,6 +17,7 @@ namespace cgal_wrap {
 struct Agreement {
   std::int64_t cells = 0, cells_differ = 0, balls = 0, balls_differ = 0, closest = 0;
   double closest_gap = 0.0;
+  bool bbox_differ = false;  // the input's bounding box (the wrap's scaffolding starts from it)
 };
 
 // A wrap result: k vertices (x, y, z interleaved) and l triangles (i, j, k interleaved).

@@ -51,7 +51,7 @@ nb::tuple wrap(nb::ndarray<const Scalar, nb::shape<-1, 3>, nb::c_contig, nb::dev
   if (kind == cgal_wrap::Oracle::checked) {
     agreement["cells"] = a.cells, agreement["cells_differ"] = a.cells_differ, agreement["balls"] = a.balls;
     agreement["balls_differ"] = a.balls_differ, agreement["closest"] = a.closest;
-    agreement["closest_gap"] = a.closest_gap;
+    agreement["closest_gap"] = a.closest_gap, agreement["bbox_differ"] = a.bbox_differ;
   }
   return nb::make_tuple(to_numpy(std::move(out.vertices)), to_numpy(std::move(out.faces)), agreement);
 }

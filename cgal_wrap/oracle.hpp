@@ -42,8 +42,6 @@ class BVH_oracle {
       : data_(std::make_shared<Data>(vertices, faces)) {}
 
   const Geom_traits& geom_traits() const { return gt_; }
-  bool empty() const { return false; }
-  bool do_call() const { return true; }
 
   // The input's bounding box (as CGAL's tree gives it: the union of the triangles' boxes).
   CGAL::Bbox_3 bbox() const {
@@ -83,20 +81,14 @@ class BVH_oracle {
   }
 
   Point_3 closest_point(const Point_3& p) const {
-    const double q[3] = {CGAL::to_double(p.x()), CGAL::to_double(p.y()), CGAL::to_double(p.z())};
     double out[3];
-    std::int64_t face;
-    std::int32_t slot;
-    data_->bvh.nearest(q, -1, out, &face, &slot);
+    nearest(p, out);
     return Point_3(out[0], out[1], out[2]);
   }
 
   FT squared_distance(const Point_3& p) const {
-    const double q[3] = {CGAL::to_double(p.x()), CGAL::to_double(p.y()), CGAL::to_double(p.z())};
     double out[3];
-    std::int64_t face;
-    std::int32_t slot;
-    return data_->bvh.nearest(q, -1, out, &face, &slot);
+    return nearest(p, out);
   }
 
   // The first point of segment pq at distance `offset` from the input: CGAL's dichotomic search
@@ -139,6 +131,14 @@ class BVH_oracle {
     }
     const Triangle_3& triangle(std::int32_t slot) const { return triangles[bvh.order()[slot]]; }
   };
+
+  // the squared distance of p to the input; out: its closest point (3 doubles)
+  double nearest(const Point_3& p, double* out) const {
+    const double q[3] = {CGAL::to_double(p.x()), CGAL::to_double(p.y()), CGAL::to_double(p.z())};
+    std::int64_t face;
+    std::int32_t slot;
+    return data_->bvh.nearest(q, -1, out, &face, &slot);
+  }
 
   static double dot(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
   static double norm(const double* a) { return std::sqrt(dot(a, a)); }

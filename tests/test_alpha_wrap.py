@@ -149,7 +149,7 @@ def test_bvh_oracle_answers_as_cgal(name):
         v = np.asarray(v, float) * {"capsule_tiny": 1e-6, "capsule_huge": 1e6}.get(name, 1.0)
     a = cgal_wrap.oracle_agreement(v, f, ALPHA, OFFSET)
     assert a["cells"] > 100 and a["balls"] > 100 and a["closest"] > 10, a
-    assert a["cells_differ"] == 0 and a["balls_differ"] == 0, a
+    assert a["cells_differ"] == 0 and a["balls_differ"] == 0 and not a["bbox_differ"], a
     assert a["closest_gap"] <= 1e-12 * diag(np.asarray(v, float)), a
 
 
