@@ -49,7 +49,7 @@ SOURCES = 12
 TARGETS = 4
 WRITE_REPS = 7  # after a warm-up write: the first allocates the process's buffers
 READ_REPS = 7
-COPIES = 4  # the reader reads this many shards of the pairs (distinct files): epochs of COPIES x 48 pairs
+COPIES = 16  # the reader reads this many shards of the pairs (distinct files): epochs of COPIES x 48 pairs
 BATCH = 8
 TRAINER = None  # every column
 
