@@ -270,3 +270,21 @@ def test_transforms_and_bounds_are_affine_maps():
     assert np.abs(lo - one.min(0)).max() < 1e-14 and np.abs(hi - one.max(0)).max() < 1e-14
     with pytest.raises(ValueError, match="idx"):
         K.transform(m, p, np.full(100, 7))
+
+
+def test_float32_transform_is_the_widened_one():
+    """transform_f32 (the reader's target_proj) gives the bits of transform on the widened inputs,
+    and carry_projections takes it for the stored dtypes."""
+    from datagen.geometry.cylinders import carry_projections
+
+    rng = np.random.default_rng(5)
+    m = rng.normal(size=(67, 4, 4)).astype(np.float32)
+    p, b = rng.normal(size=(4096, 3)).astype(np.float32), rng.integers(0, 67, 4096).astype(np.int32)
+    wide = K.transform(m.astype(np.float64), p.astype(np.float64), b.astype(np.int64), float32=True)
+    np.testing.assert_array_equal(K.transform_f32(m.astype(np.float64), p, b), wide)
+    np.testing.assert_array_equal(carry_projections(p, m, b), wide)
+    np.testing.assert_array_equal(carry_projections(p.astype(np.float16), m, b),
+                                  K.transform(m.astype(np.float64), p.astype(np.float16).astype(np.float64),
+                                              b.astype(np.int64), float32=True))
+    with pytest.raises(ValueError, match="idx"):
+        K.transform_f32(m.astype(np.float64), p, np.full(4096, 67, np.int32))
