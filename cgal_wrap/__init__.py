@@ -18,7 +18,8 @@ _INTS = (np.int32, np.int64, np.uint32, np.uint64)
 
 
 def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
-               relative: bool = True, oracle: str = "bvh") -> tuple[np.ndarray, np.ndarray]:
+               relative: bool = True, oracle: str = "bvh", hierarchy: dict | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Alpha-wrap a triangle soup.
 
     Parameters
@@ -40,6 +41,10 @@ def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
       triangle left, so the same intersection answers as CGAL's own oracle at a fraction of its
       cost. "aabb": CGAL's Triangle_soup_oracle (its AABB tree), the reference. "checked":
       aabb's answers, each query also put to bvh (see ``oracle_agreement``).
+    hierarchy : None, or {"order": (m,) int32, "nodes": (k, 2) int32}
+      The structure of a triangle hierarchy built on these faces in any pose (what
+      ``datagen.geometry.correspond.MeshQuery.structure()`` gives): the bvh oracle fits it to
+      ``vertices`` in linear time instead of building its own. The wrap is the same either way.
 
     Returns
     -------
@@ -51,7 +56,7 @@ def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
     ------
     ValueError
       On wrong shapes or dtypes, NaN/inf coordinates, face indices out of range, empty input,
-      or ``alpha``/``offset`` <= 0.
+      ``alpha``/``offset`` <= 0, or a ``hierarchy`` that is no structure of these faces.
     """
     v = np.asarray(vertices)
     f = np.asarray(faces)
@@ -78,8 +83,12 @@ def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
     if oracle not in ("bvh", "aabb", "checked"):
         raise ValueError(f"oracle must be 'bvh', 'aabb' or 'checked', got {oracle!r}")
     # Only a non-contiguous view is copied; matching dtypes pass through without a copy.
+    order = nodes = None
+    if hierarchy is not None:
+        order = np.ascontiguousarray(hierarchy["order"], dtype=np.int32)
+        nodes = np.ascontiguousarray(hierarchy["nodes"], dtype=np.int32).reshape(-1, 2)
     wv, wf, _ = _alpha_wrap(np.ascontiguousarray(v), np.ascontiguousarray(f), alpha, offset,
-                            bool(relative), oracle)
+                            bool(relative), oracle, order, nodes)
     return wv, wf
 
 

@@ -12,6 +12,7 @@
 #include <cmath>
 #include <limits>
 #include <memory>
+#include <stdexcept>
 #include <type_traits>
 #include <unordered_map>
 
@@ -70,26 +71,37 @@ Mesh wrap_with(const Oracle& oracle, double alpha, double offset) {
   return mesh;
 }
 
+// The bvh oracle; InputError when `hierarchy` is no structure of these faces.
+BVH_oracle<K> bvh_oracle(const std::vector<double>& vertices, const std::vector<std::int64_t>& faces,
+                         const std::vector<std::uint8_t>& degenerate, const Hierarchy* hierarchy) {
+  try {
+    return BVH_oracle<K>(vertices, faces, degenerate, hierarchy);
+  } catch (const std::invalid_argument& e) {
+    throw InputError{std::string("hierarchy: ") + e.what() + " (expected the structure of a TriangleBVH of these faces)"};
+  }
+}
+
 // The one non-template part: all CGAL work happens here, instantiated once per oracle.
-// vertices: n*3; faces: m*3 into them, the non-degenerate faces only.
-Wrap wrap_triangles(const std::vector<double>& vertices, const std::vector<std::int64_t>& faces, double alpha,
-                    double offset, Oracle oracle) {
+// vertices: n*3; faces: m*3 into them; degenerate: m flags (the faces no oracle sees).
+Wrap wrap_triangles(const std::vector<double>& vertices, const std::vector<std::int64_t>& faces,
+                    const std::vector<std::uint8_t>& degenerate, double alpha, double offset, Oracle oracle,
+                    const Hierarchy* hierarchy) {
   Mesh mesh;
   Wrap out;
   if (oracle == Oracle::bvh) {
-    mesh = wrap_with(BVH_oracle<K>(vertices, faces), alpha, offset);
+    mesh = wrap_with(bvh_oracle(vertices, faces, degenerate, hierarchy), alpha, offset);
   } else {
     std::vector<Triangle> triangles;
     triangles.reserve(faces.size() / 3);
     const auto point = [&](std::int64_t v) { return Point(vertices[3 * v], vertices[3 * v + 1], vertices[3 * v + 2]); };
     for (std::size_t f = 0; f < faces.size(); f += 3)
-      triangles.emplace_back(point(faces[f]), point(faces[f + 1]), point(faces[f + 2]));
+      if (!degenerate[f / 3]) triangles.emplace_back(point(faces[f]), point(faces[f + 1]), point(faces[f + 2]));
     auto reference = std::make_shared<Reference>(alpha);
     reference->add_triangle_soup(triangles);
     if (oracle == Oracle::aabb) {
       mesh = wrap_with(*reference, alpha, offset);
     } else {
-      Checked_oracle checked{reference, BVH_oracle<K>(vertices, faces)};
+      Checked_oracle checked{reference, bvh_oracle(vertices, faces, degenerate, hierarchy)};
       mesh = wrap_with(checked, alpha, offset);
       out.agreement = *checked.agreement;
     }
@@ -121,7 +133,7 @@ std::string to_string_index(long double v) {
 
 template <typename Scalar, typename Index>
 Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::size_t m,
-                double alpha, double offset, bool relative, Oracle oracle) {
+                double alpha, double offset, bool relative, Oracle oracle, const Hierarchy* hierarchy) {
   if (n == 0 || m == 0) {
     throw InputError{"empty input: " + std::to_string(n) + " vertices, " + std::to_string(m) +
                      " faces (expected at least one triangle)"};
@@ -158,8 +170,9 @@ Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::
   }
 
   std::vector<double> points(vertices, vertices + 3 * n);
-  std::vector<std::int64_t> kept;  // the non-degenerate faces (CGAL's oracle skips the others)
-  kept.reserve(3 * m);
+  std::vector<std::int64_t> all(3 * m);
+  std::vector<std::uint8_t> degenerate(m);  // CGAL's oracle skips degenerate triangles; so do ours
+  std::size_t kept = 0;
   for (std::size_t f = 0; f < m; ++f) {
     std::int64_t idx[3];
     for (int c = 0; c < 3; ++c) {
@@ -178,12 +191,14 @@ Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::
       idx[c] = static_cast<std::int64_t>(v);
     }
     const auto point = [&](std::int64_t v) { return Point(points[3 * v], points[3 * v + 1], points[3 * v + 2]); };
-    if (!Triangle(point(idx[0]), point(idx[1]), point(idx[2])).is_degenerate()) kept.insert(kept.end(), idx, idx + 3);
+    std::copy(idx, idx + 3, &all[3 * f]);
+    degenerate[f] = Triangle(point(idx[0]), point(idx[1]), point(idx[2])).is_degenerate();
+    kept += !degenerate[f];
   }
-  if (kept.empty()) {
+  if (kept == 0) {
     throw InputError{"all " + std::to_string(m) + " faces are degenerate (zero area)"};
   }
-  Wrap out = wrap_triangles(points, kept, alpha, offset, oracle);
+  Wrap out = wrap_triangles(points, all, degenerate, alpha, offset, oracle, hierarchy);
   if (out.faces.empty()) {
     throw InputError{"CGAL returned an empty wrap (alpha " + std::to_string(alpha) + ", offset " +
                      std::to_string(offset) + ")"};
@@ -194,7 +209,8 @@ Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::
 const char* cgal_version() { return CGAL_STR(CGAL_VERSION); }
 
 #define CGAL_WRAP_INSTANTIATE(S, I)                                                              \
-  template Wrap alpha_wrap<S, I>(const S*, std::size_t, const I*, std::size_t, double, double, bool, Oracle);
+  template Wrap alpha_wrap<S, I>(const S*, std::size_t, const I*, std::size_t, double, double, bool, Oracle, \
+                                 const Hierarchy*);
 CGAL_WRAP_INSTANTIATE(float, std::int32_t)
 CGAL_WRAP_INSTANTIATE(float, std::int64_t)
 CGAL_WRAP_INSTANTIATE(float, std::uint32_t)

@@ -38,13 +38,22 @@ struct InputError {
 // `checked`: aabb's answers, every query also put to bvh and their agreement counted.
 enum class Oracle { bvh, aabb, checked };
 
+// The structure of a pair_kernels::TriangleBVH built on these faces (in any pose): order (m),
+// nodes (n_nodes * 2). Given, the bvh oracle fits it to the vertices instead of building one.
+struct Hierarchy {
+  const std::int32_t* order;
+  const std::int32_t* nodes;
+  std::int64_t n_nodes;
+};
+
 // Wrap the soup (vertices: n x 3 row-major, faces: m x 3 row-major) at `alpha` and `offset`.
 // With `relative`, both are fractions of the input bounding-box diagonal. Validates all input
 // (finite coordinates, face indices in [0, n), a non-degenerate bounding box) before wrapping
 // and throws InputError otherwise. Thread-safe; touches no global state.
 template <typename Scalar, typename Index>
 Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::size_t m,
-                double alpha, double offset, bool relative, Oracle oracle = Oracle::bvh);
+                double alpha, double offset, bool relative, Oracle oracle = Oracle::bvh,
+                const Hierarchy* hierarchy = nullptr);
 
 // The CGAL version the extension was compiled against, e.g. "6.0.1".
 const char* cgal_version();

@@ -23,6 +23,7 @@
 #include <memory>
 #include <vector>
 
+#include "alpha_wrap.hpp"  // Hierarchy
 #include "mesh_query.hpp"
 
 namespace cgal_wrap {
@@ -35,19 +36,19 @@ class BVH_oracle {
   using Point_3 = typename K::Point_3;
   using Triangle_3 = typename K::Triangle_3;
 
-  // vertices: n*3, faces: m*3 into them, every face non-degenerate (CGAL's oracle skips the
-  // degenerate ones, and so must the caller). The hierarchy and its triangles are shared between
-  // copies (CGAL copies its oracle into the wrapper).
-  BVH_oracle(const std::vector<double>& vertices, const std::vector<std::int64_t>& faces)
-      : data_(std::make_shared<Data>(vertices, faces)) {}
+  // vertices: n*3, faces: m*3 into them; degenerate: m flags, the faces no query sees (CGAL's
+  // oracle skips degenerate triangles), at least one false. hierarchy: null (built here), or the
+  // structure of a TriangleBVH of these faces (pair_kernels' import: validated, then fitted to
+  // these vertices; std::invalid_argument when it is none). The hierarchy and its triangles are
+  // shared between copies (CGAL copies its oracle into the wrapper).
+  BVH_oracle(const std::vector<double>& vertices, const std::vector<std::int64_t>& faces,
+             const std::vector<std::uint8_t>& degenerate, const Hierarchy* hierarchy = nullptr)
+      : data_(std::make_shared<Data>(vertices, faces, degenerate, hierarchy)) {}
 
   const Geom_traits& geom_traits() const { return gt_; }
 
-  // The input's bounding box (as CGAL's tree gives it: the union of the triangles' boxes).
-  CGAL::Bbox_3 bbox() const {
-    const auto& root = data_->bvh.nodes()[0];
-    return CGAL::Bbox_3(root.lo[0], root.lo[1], root.lo[2], root.hi[0], root.hi[1], root.hi[2]);
-  }
+  // The input's bounding box (as CGAL's tree gives it: the union of the kept triangles' boxes).
+  CGAL::Bbox_3 bbox() const { return data_->bbox; }
 
   // Does the cell meet the input (CGAL's predicate on each candidate triangle)?
   template <typename GT>
@@ -114,12 +115,22 @@ class BVH_oracle {
     FT operator()(const Point_3& p) const { return std::sqrt(CGAL::to_double(oracle->squared_distance(p))); }
   };
 
+  static pair_kernels::TriangleBVH make_bvh(const std::vector<double>& v, const std::vector<std::int64_t>& f,
+                                            const Hierarchy* h) {
+    const auto nv = static_cast<std::int64_t>(v.size() / 3), nf = static_cast<std::int64_t>(f.size() / 3);
+    if (h == nullptr) return pair_kernels::TriangleBVH(v.data(), nv, f.data(), nf);
+    return pair_kernels::TriangleBVH(v.data(), nv, f.data(), nf, h->order, h->nodes, h->n_nodes);
+  }
+
   struct Data {
     pair_kernels::TriangleBVH bvh;
     std::vector<Triangle_3> triangles;  // by face, for the exact predicates
+    std::vector<std::uint8_t> skip;     // by slot: a degenerate face
+    CGAL::Bbox_3 bbox;
 
-    Data(const std::vector<double>& v, const std::vector<std::int64_t>& f)
-        : bvh(v.data(), static_cast<std::int64_t>(v.size() / 3), f.data(), static_cast<std::int64_t>(f.size() / 3)) {
+    Data(const std::vector<double>& v, const std::vector<std::int64_t>& f, const std::vector<std::uint8_t>& degenerate,
+         const Hierarchy* h)
+        : bvh(make_bvh(v, f, h)) {
       const std::size_t m = f.size() / 3;
       triangles.reserve(m);
       for (std::size_t i = 0; i < m; ++i) {
@@ -127,7 +138,10 @@ class BVH_oracle {
         const double* b = &v[3 * f[3 * i + 1]];
         const double* c = &v[3 * f[3 * i + 2]];
         triangles.emplace_back(Point_3(a[0], a[1], a[2]), Point_3(b[0], b[1], b[2]), Point_3(c[0], c[1], c[2]));
+        if (!degenerate[i]) bbox += triangles.back().bbox();
       }
+      skip.resize(m);
+      for (std::size_t s = 0; s < m; ++s) skip[s] = degenerate[bvh.order()[s]];
     }
     const Triangle_3& triangle(std::int32_t slot) const { return triangles[bvh.order()[slot]]; }
   };
@@ -137,7 +151,7 @@ class BVH_oracle {
     const double q[3] = {CGAL::to_double(p.x()), CGAL::to_double(p.y()), CGAL::to_double(p.z())};
     std::int64_t face;
     std::int32_t slot;
-    return data_->bvh.nearest(q, -1, out, &face, &slot);
+    return data_->bvh.nearest(q, -1, out, &face, &slot, data_->skip.data());
   }
 
   static double dot(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
@@ -283,7 +297,7 @@ class BVH_oracle {
       const auto& nd = nodes[stack[--top]];
       if (nd.count > 0) {
         for (std::int32_t s = nd.first; s < nd.first + nd.count; ++s)
-          if (triangle(s)) return true;
+          if (!data_->skip[s] && triangle(s)) return true;
         continue;
       }
       const std::int32_t right = nd.first, left = static_cast<std::int32_t>(&nd - nodes.data()) + 1;

@@ -311,8 +311,9 @@ def source_mesh(skinner: Skinner, pose: Pose, params: PairParams, timer: StageTi
     with timer("wrap"):
         if params.wrap:
             simple = skinner.wrap_input(params.wrap_simplify_faces, params.offset)
-            if simple is None:
-                w = wrap_mesh(verts, c.faces, params.alpha, params.offset)
+            if simple is None:  # the mesh's own hierarchy (built once per character), refitted
+                w = wrap_mesh(verts, c.faces, params.alpha, params.offset,
+                              hierarchy=skinner.mesh_query(verts).structure())
             else:  # the dense mesh's simplified input, alpha and offset of the mesh's own diagonal
                 kept, faces = simple
                 diag = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))

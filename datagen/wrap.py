@@ -20,7 +20,8 @@ class WrapResult:
 
 
 def wrap_mesh(vertices: np.ndarray, faces: np.ndarray, alpha: float = constants.WRAP_ALPHA,
-              offset: float = constants.WRAP_OFFSET, relative: bool = True) -> WrapResult:
+              offset: float = constants.WRAP_OFFSET, relative: bool = True,
+              hierarchy: dict | None = None) -> WrapResult:
     """Alpha-wrap a posed mesh.
 
     Parameters
@@ -29,11 +30,13 @@ def wrap_mesh(vertices: np.ndarray, faces: np.ndarray, alpha: float = constants.
     faces : (f, 3) integer
     alpha, offset : float
       Fractions of the bounding-box diagonal when ``relative`` (paper: 0.02, 0.001).
+    hierarchy : the structure of a triangle hierarchy of ``faces`` (``MeshQuery.structure()``),
+      which the wrap's oracle refits instead of building its own (the same wrap), or None.
     """
     from cgal_wrap import alpha_wrap  # the native extension; imported on use
 
     t0 = time.perf_counter()
-    v, f = alpha_wrap(vertices, faces, alpha=alpha, offset=offset, relative=relative)
+    v, f = alpha_wrap(vertices, faces, alpha=alpha, offset=offset, relative=relative, hierarchy=hierarchy)
     return WrapResult(v, f, time.perf_counter() - t0)
 
 

@@ -347,7 +347,7 @@ void TriangleBVH::closest(const double* queries, std::int64_t n, std::int64_t* f
 }
 
 double TriangleBVH::nearest(const double* q, std::int32_t hint, double* point, std::int64_t* face,
-                            std::int32_t* slot) const {
+                            std::int32_t* slot, const std::uint8_t* skip) const {
   std::pair<std::int32_t, double> stack[kStack];  // (node, squared distance to its box)
   double best = kInf, tmp[3], bp[3] = {0, 0, 0};
   std::int64_t best_face = std::numeric_limits<std::int64_t>::max();
@@ -365,6 +365,7 @@ double TriangleBVH::nearest(const double* q, std::int32_t hint, double* point, s
     const Node& nd = nodes_[id];
     if (nd.count > 0) {
       for (std::int32_t s = nd.first; s < nd.first + nd.count; ++s) {
+        if (skip && skip[s]) continue;
         const double* t = &tri_[9 * s];
         double d = closest_on_triangle(q, t, t + 3, t + 6, tmp);
         std::int64_t f = order_[s];

@@ -43,9 +43,11 @@ class TriangleBVH {
   void structure(std::int32_t* order, std::int32_t* nodes) const;
 
   // The closest point of one query (as closest() for one query). hint: a slot whose triangle
-  // bounds the search first (a neighbouring query's), or -1. Returns the squared distance and
-  // writes the point, its face and its slot.
-  double nearest(const double* q, std::int32_t hint, double* point, std::int64_t* face, std::int32_t* slot) const;
+  // bounds the search first (a neighbouring query's), or -1. skip (optional, n_faces by slot):
+  // slots whose triangles are not searched. Returns the squared distance and writes the point,
+  // its face and its slot.
+  double nearest(const double* q, std::int32_t hint, double* point, std::int64_t* face, std::int32_t* slot,
+                 const std::uint8_t* skip = nullptr) const;
 
   // Read-only layout for other traversals (the alpha wrap's oracle): nodes depth-first from the
   // root 0, an inner node's children at id + 1 and `first`; a leaf's triangles are the slots

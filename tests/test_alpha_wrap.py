@@ -153,6 +153,27 @@ def test_bvh_oracle_answers_as_cgal(name):
     assert a["closest_gap"] <= 1e-12 * diag(np.asarray(v, float)), a
 
 
+def test_imported_hierarchy_gives_the_same_wrap():
+    """A hierarchy built in another pose (the pipeline's, refitted per pose) gives the wrap the
+    oracle's own does; a degenerate face far away is skipped by both (and by the bounding box)."""
+    from datagen.geometry.correspond import MeshQuery
+
+    v, f = capsule_soup()
+    n = len(v)
+    v2 = np.concatenate([v, [[10.0, 10.0, 10.0], [11.0, 11.0, 11.0]]])
+    f2 = np.concatenate([f, [[n, n, n + 1]]])  # collinear: degenerate
+    h = MeshQuery(v2 * 1.1 + 0.2, f2).structure()
+    ref = alpha_wrap(v, f, ALPHA * diag(v), OFFSET * diag(v), relative=False)
+    for kwargs in ({}, {"hierarchy": h}):
+        out = alpha_wrap(v2, f2, ALPHA * diag(v), OFFSET * diag(v), relative=False, **kwargs)
+        np.testing.assert_array_equal(out[0], ref[0])
+        np.testing.assert_array_equal(out[1], ref[1])
+    with pytest.raises(ValueError, match="hierarchy"):
+        alpha_wrap(v2, f2, hierarchy={"order": np.zeros(len(f2), np.int32), "nodes": h["nodes"]})
+    with pytest.raises(ValueError, match="hierarchy"):
+        alpha_wrap(v, f, hierarchy=h)  # a hierarchy of other faces
+
+
 def test_both_oracles_wrap_validly():
     v, f = capsule_soup()
     for oracle in ("bvh", "aabb"):
