@@ -234,7 +234,8 @@ def _write_parquet_atomic(table: pa.Table, path: Path, groups: list[int], task_h
         if leaf == field.name:
             scalars.append(field.name)
     strings = [_leaf_paths(f.type, f.name)[0] for f in table.schema if pa.types.is_string(_leaf_paths(f.type, f.name)[1])]
-    # encoded in memory (a shard is tens of MB at most), hashed from that buffer, written once
+    # encoded in memory (the shard's bytes, less than the records already held), hashed from that
+    # buffer, written once
     sink = pa.BufferOutputStream()
     with pq.ParquetWriter(
         sink, table.schema, compression="zstd", compression_level=ZSTD_LEVEL,
