@@ -127,26 +127,22 @@ def sliver_soup() -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
-@pytest.mark.parametrize("name", ["capsule_soup", "non_manifold", "slivers", "capsule_tiny", "capsule_huge",
-                                  "xbot"])
-def test_bvh_oracle_answers_as_cgal(name):
+@pytest.mark.parametrize("name, scale", [("capsule_soup", 1.0), ("non_manifold", 1.0), ("slivers", 1.0),
+                                         ("capsule_soup", 1e-6), ("capsule_soup", 1e6), ("xbot", 1.0)])
+def test_bvh_oracle_answers_as_cgal(name, scale):
     """Every query of a wrap put to both oracles: the same intersection answers, closest points
     at the same distance up to rounding, at any scale."""
     if name == "slivers":
         v, f = sliver_soup()
     elif name == "xbot":
-        from conftest import REALDATA
-
-        path = REALDATA / "characters" / "Xbot.glb"
-        if not path.exists():
-            pytest.skip(f"real data not present: {path}")
+        from conftest import realdata_file
         from datagen.assets.loader import load_character
 
-        c = load_character(path)
+        c = load_character(realdata_file("Xbot.glb"))
         v, f = c.vertices, c.faces
     else:
-        v, f = CASES[name.split("_")[0] + "_soup" if name.startswith("capsule") else name]()
-        v = np.asarray(v, float) * {"capsule_tiny": 1e-6, "capsule_huge": 1e6}.get(name, 1.0)
+        v, f = CASES[name]()
+    v = np.asarray(v, float) * scale
     a = cgal_wrap.oracle_agreement(v, f, ALPHA, OFFSET)
     assert a["cells"] > 100 and a["balls"] > 100 and a["closest"] > 10, a
     assert a["cells_differ"] == 0 and a["balls_differ"] == 0 and not a["bbox_differ"], a
