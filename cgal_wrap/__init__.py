@@ -80,8 +80,6 @@ def alpha_wrap(vertices, faces, alpha: float = 0.02, offset: float = 0.001,
         raise ValueError(f"alpha must be a finite value > 0, got {alpha}")
     if not offset > 0 or not np.isfinite(offset):
         raise ValueError(f"offset must be a finite value > 0, got {offset}")
-    if oracle not in ("bvh", "aabb", "checked"):
-        raise ValueError(f"oracle must be 'bvh', 'aabb' or 'checked', got {oracle!r}")
     # Only a non-contiguous view is copied; matching dtypes pass through without a copy.
     order = nodes = None
     if hierarchy is not None:

@@ -173,6 +173,7 @@ Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::
   std::vector<std::int64_t> all(3 * m);
   std::vector<std::uint8_t> degenerate(m);  // CGAL's oracle skips degenerate triangles; so do ours
   std::size_t kept = 0;
+  const auto point = [&](std::int64_t v) { return Point(points[3 * v], points[3 * v + 1], points[3 * v + 2]); };
   for (std::size_t f = 0; f < m; ++f) {
     std::int64_t idx[3];
     for (int c = 0; c < 3; ++c) {
@@ -190,7 +191,6 @@ Wrap alpha_wrap(const Scalar* vertices, std::size_t n, const Index* faces, std::
       }
       idx[c] = static_cast<std::int64_t>(v);
     }
-    const auto point = [&](std::int64_t v) { return Point(points[3 * v], points[3 * v + 1], points[3 * v + 2]); };
     std::copy(idx, idx + 3, &all[3 * f]);
     degenerate[f] = Triangle(point(idx[0]), point(idx[1]), point(idx[2])).is_degenerate();
     kept += !degenerate[f];

@@ -124,26 +124,24 @@ class BVH_oracle {
 
   struct Data {
     pair_kernels::TriangleBVH bvh;
-    std::vector<Triangle_3> triangles;  // by face, for the exact predicates
-    std::vector<std::uint8_t> skip;     // by slot: a degenerate face
+    std::vector<std::uint8_t> skip;  // by slot: a degenerate face
     CGAL::Bbox_3 bbox;
 
     Data(const std::vector<double>& v, const std::vector<std::int64_t>& f, const std::vector<std::uint8_t>& degenerate,
          const Hierarchy* h)
         : bvh(make_bvh(v, f, h)) {
       const std::size_t m = f.size() / 3;
-      triangles.reserve(m);
-      for (std::size_t i = 0; i < m; ++i) {
-        const double* a = &v[3 * f[3 * i]];
-        const double* b = &v[3 * f[3 * i + 1]];
-        const double* c = &v[3 * f[3 * i + 2]];
-        triangles.emplace_back(Point_3(a[0], a[1], a[2]), Point_3(b[0], b[1], b[2]), Point_3(c[0], c[1], c[2]));
-        if (!degenerate[i]) bbox += triangles.back().bbox();
-      }
       skip.resize(m);
-      for (std::size_t s = 0; s < m; ++s) skip[s] = degenerate[bvh.order()[s]];
+      for (std::size_t s = 0; s < m; ++s) {
+        skip[s] = degenerate[bvh.order()[s]];
+        if (!skip[s]) bbox += triangle(static_cast<std::int32_t>(s)).bbox();
+      }
     }
-    const Triangle_3& triangle(std::int32_t slot) const { return triangles[bvh.order()[slot]]; }
+    // the triangle of a slot, for the exact predicates (its corners as the hierarchy holds them)
+    Triangle_3 triangle(std::int32_t slot) const {
+      const double* t = bvh.triangles() + 9 * slot;
+      return Triangle_3(Point_3(t[0], t[1], t[2]), Point_3(t[3], t[4], t[5]), Point_3(t[6], t[7], t[8]));
+    }
   };
 
   // the squared distance of p to the input; out: its closest point (3 doubles)

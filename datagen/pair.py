@@ -130,6 +130,7 @@ class Skinner:
         self._hidden: np.ndarray | None = None
         self._parts: outer.ClosedParts | None = None
         self._query: correspond.MeshQuery | None = None
+        self._hierarchy: dict[str, np.ndarray] | None = None
         self._coarse: tuple[np.ndarray, np.ndarray] | None = None
         self._grid = None
         self._wrap_input: tuple | None = None
@@ -265,6 +266,14 @@ class Skinner:
         self._query = built[0].refit(vertices)
         return self._query
 
+    def mesh_hierarchy(self) -> dict[str, np.ndarray]:
+        """The structure of ``mesh_query``'s hierarchy (pose-independent: ``MeshQuery.structure``),
+        exported once, for the wrap's oracle to refit."""
+        if self._hierarchy is None:
+            query = self._query if self._query is not None else self.mesh_query(self.character.vertices)
+            self._hierarchy = query.structure()
+        return self._hierarchy
+
 
 @dataclass(slots=True, eq=False)
 class Source:
@@ -312,8 +321,7 @@ def source_mesh(skinner: Skinner, pose: Pose, params: PairParams, timer: StageTi
         if params.wrap:
             simple = skinner.wrap_input(params.wrap_simplify_faces, params.offset)
             if simple is None:  # the mesh's own hierarchy (built once per character), refitted
-                w = wrap_mesh(verts, c.faces, params.alpha, params.offset,
-                              hierarchy=skinner.mesh_query(verts).structure())
+                w = wrap_mesh(verts, c.faces, params.alpha, params.offset, hierarchy=skinner.mesh_hierarchy())
             else:  # the dense mesh's simplified input, alpha and offset of the mesh's own diagonal
                 kept, faces = simple
                 diag = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
