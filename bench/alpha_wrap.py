@@ -11,6 +11,7 @@ on 1 thread (proves the GIL is released).
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import os
 import statistics
@@ -48,16 +49,10 @@ def meshes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def ours(v, f):
+def ours(v, f, oracle: str = "bvh"):
     from cgal_wrap import alpha_wrap
 
-    return alpha_wrap(v, f, ALPHA, OFFSET)
-
-
-def ours_aabb(v, f):
-    from cgal_wrap import alpha_wrap
-
-    return alpha_wrap(v, f, ALPHA, OFFSET, oracle="aabb")
+    return alpha_wrap(v, f, ALPHA, OFFSET, oracle=oracle)
 
 
 def meshlab(v, f):
@@ -71,7 +66,7 @@ def meshlab(v, f):
     return m.vertex_matrix(), m.face_matrix()
 
 
-METHODS = {"cgal_wrap": ours, "cgal_wrap aabb": ours_aabb, "pymeshlab": meshlab}
+METHODS = {"cgal_wrap": ours, "cgal_wrap aabb": functools.partial(ours, oracle="aabb"), "pymeshlab": meshlab}
 MAX_RATIO = 0.40  # ours vs pymeshlab's time (issue 28)
 
 
