@@ -11,7 +11,7 @@ character, one process, wraps at alpha 2 % and offset 0.1 % of the posed mesh's 
 - the source audit (``audit.metrics.audit_source``, tau = 5 offsets) of both wraps: fused area,
   bridged area, wrap volume;
 - the floor: the same statistics of CGAL's wrap of the input moved by 1e-4 offsets (a random
-  direction per vertex, 3 seeds), the largest difference to CGAL's wrap of the unmoved input.
+  direction per vertex, FLOOR_SEEDS seeds), the largest difference to CGAL's wrap of the unmoved input.
   The wrap's chords change with the input's last bits (bench/pair.py's stability rows), so no
   oracle can agree with CGAL's more closely than that.
 
