@@ -72,6 +72,7 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from . import worker_shm
 from .record import FIELDS
+from .shards import pages
 from .shards.schema import (SCHEMA_VERSION, pair_fields, row_group_pairs, schema_metadata, schema_version_message,
                             stored_columns, table_pairs)
 from .shards.writer import INDEX_NAME, read_index, shard_files
@@ -186,14 +187,15 @@ class _Shards:
             self._local, self._pid = threading.local(), os.getpid()
         files = self._local.__dict__.setdefault("files", collections.OrderedDict())  # one thread's, LRU
         shard, group, _ = self.units[u]
-        pf = files.pop(shard, None)
-        if pf is None:
-            pf = pq.ParquetFile(self.paths[shard], memory_map=True)
-            while len(files) >= OPEN_SHARDS:
-                files.popitem(last=False)  # closed once unreferenced (decoded tables keep their memory)
-        files[shard] = pf
         try:
-            return pf.read_row_group(group, columns=self.stored, use_threads=_arrow_threads() > 1)
+            opened = files.pop(shard, None)
+            if opened is None:
+                mapped = pa.memory_map(self.paths[shard])
+                opened = (pq.ParquetFile(mapped), mapped.read_buffer())  # the buffer: the whole map, no copy
+                while len(files) >= OPEN_SHARDS:
+                    files.popitem(last=False)  # closed once unreferenced (decoded tables keep their memory)
+            files[shard] = opened
+            return pages.read_row_group(*opened, group, self.stored, use_threads=_arrow_threads() > 1)
         except (OSError, pa.ArrowException) as e:
             raise _read_error(self.paths[shard], group, e) from e
 

@@ -51,4 +51,19 @@ NB_MODULE(_stream_copy, m) {
       nb::arg("dst").noconvert(), nb::arg("src").noconvert(), nb::arg("simd") = true,
       "dst[:] = float32(src) for src the uint16 bits of float16 values (src.view(np.uint16)), 1-D, "
       "C-contiguous, equal sizes; exact, NaN stays NaN. simd=False: the portable conversion.");
+  m.def(
+      "byte_stream_join",
+      [](Out<std::uint8_t> dst, In<std::uint8_t> src, std::size_t width) {
+        check(dst, src);
+        if (width == 0 || src.shape(0) % width != 0)
+          throw nb::value_error(("width " + std::to_string(width) + " does not divide " +
+                                 std::to_string(src.shape(0)) + " bytes: expected a positive divisor")
+                                    .c_str());
+        nb::gil_scoped_release release;
+        stream_copy::byte_stream_join(dst.data(), src.data(), src.shape(0) / width, width);
+      },
+      nb::arg("dst").noconvert(), nb::arg("src").noconvert(), nb::arg("width"),
+      "Parquet's BYTE_STREAM_SPLIT decode: dst[i * width + b] = src[b * n + i] for the n = "
+      "src.size // width values of `width` bytes, 1-D C-contiguous uint8 arrays of equal size that do "
+      "not overlap.");
 }

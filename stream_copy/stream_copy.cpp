@@ -109,4 +109,24 @@ void half_to_float(float* dst, const std::uint16_t* src, std::size_t n, bool sim
   for (std::size_t i = 0; i < n; ++i) dst[i] = half_bits_to_float(src[i]);
 }
 
+void byte_stream_join(void* dst, const void* src, std::size_t n, std::size_t width) noexcept {
+  auto* d = static_cast<unsigned char*>(dst);
+  const auto* s = static_cast<const unsigned char*>(src);
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+  if (width == 4) {  // float32 / int32, the shards' case: gcc vectorizes the shifts and ors
+    const unsigned char *s0 = s, *s1 = s + n, *s2 = s + 2 * n, *s3 = s + 3 * n;
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::uint32_t v = static_cast<std::uint32_t>(s0[i]) | static_cast<std::uint32_t>(s1[i]) << 8 |
+                              static_cast<std::uint32_t>(s2[i]) << 16 | static_cast<std::uint32_t>(s3[i]) << 24;
+      std::memcpy(d + 4 * i, &v, 4);  // little-endian: byte b of v is stream b
+    }
+    return;
+  }
+#endif
+  for (std::size_t b = 0; b < width; ++b) {
+    const unsigned char* sb = s + b * n;
+    for (std::size_t i = 0; i < n; ++i) d[i * width + b] = sb[i];
+  }
+}
+
 }  // namespace stream_copy
