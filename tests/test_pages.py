@@ -185,6 +185,15 @@ def test_thrift_reader_bounds():
     assert pages._struct(memoryview(b"\x15\x06\x15\x08\x11\x00"), 0) == ({1: 3, 2: 4, 3: True}, 6)
 
 
+def test_without_the_extension(shard, monkeypatch):
+    """The byte-stream-split decode in numpy when the native extension is missing: the same table."""
+    pf, data = _open(shard)
+    names = pf.schema_arrow.names
+    ref = pf.read_row_group(1, columns=names)
+    monkeypatch.setattr(pages, "_stream_copy", None)
+    assert pages.read_row_group(pf, data, 1, names).equals(ref)
+
+
 def test_byte_stream_join_matches_numpy():
     sc = pytest.importorskip("datagen._stream_copy", reason="the native extension is not built")
     rng = np.random.default_rng(0)

@@ -1,6 +1,6 @@
 """Parquet shards: the schema (derived from ``record.FIELDS``), the atomic deterministic writer,
-completion markers, the index, and ``validate``. Imports without torch (the reader is
-``datagen.reader``)."""
+completion markers, the index, ``validate``, and ``pages`` (the reader's decode of the array
+columns straight from their pages). Imports without torch (the reader is ``datagen.reader``)."""
 
 from .schema import (FLOAT16_FIELDS, SCHEMA_VERSION, SchemaMeta, arrow_schema, record_to_row, records_to_table,
                      pairs_table, row_group_pairs, row_to_arrays, schema_metadata, table_pairs,
