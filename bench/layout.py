@@ -17,7 +17,10 @@ folder and run in a child process on the same records (pickled as field dicts). 
   persistent workers warmed by one epoch, page-cached files, best of READ_REPS epochs, rounds
   alternating between the two processes;
 - shuffle quality: the mean and max number of pairs of one source in a batch of 8 (both
-  layouts, the same seed and buffer), against ~1.3 for batches drawn uniformly.
+  layouts, the same seed and buffer), against ~1.3 for batches drawn uniformly;
+- the decode of a schema-2 shard's row groups, every stored column, one Arrow thread, CPU ms per
+  pair: Arrow's ``read_row_group`` against ``shards.pages.read_row_group`` (the reader's), best
+  of DECODE_REPS alternating rounds.
 
     python bench/layout.py
 """
@@ -49,6 +52,7 @@ SOURCES = 12
 TARGETS = 4
 WRITE_REPS = 7  # after a warm-up write: the first allocates the process's buffers
 READ_REPS = 7
+DECODE_REPS = 9
 COPIES = 16  # the reader reads this many shards of the pairs (distinct files): epochs of COPIES x 48 pairs
 BATCH = 8
 TRAINER = None  # every column
@@ -173,6 +177,33 @@ def shuffle_quality(root: Path, batch_mode: bool) -> tuple[float, int]:
     return float(np.mean(counts)), int(max(counts))
 
 
+def decode_ms(path: Path) -> dict[str, float]:
+    """CPU ms per pair to decode every row group of ``path`` (every stored column, one Arrow
+    thread): Arrow's ``read_row_group`` and ``pages.read_row_group``, best of DECODE_REPS rounds."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from datagen.shards import pages, row_group_pairs
+
+    threads = pa.cpu_count()
+    pa.set_cpu_count(1)
+    mapped = pa.memory_map(str(path))
+    pf, data = pq.ParquetFile(mapped), mapped.read_buffer()
+    names, groups = pf.schema_arrow.names, range(pf.metadata.num_row_groups)
+    pairs = sum(row_group_pairs(pf.metadata))
+    ways = {"arrow": lambda g: pf.read_row_group(g, columns=names, use_threads=False),
+            "pages": lambda g: pages.read_row_group(pf, data, g, names, use_threads=False)}
+    best = dict.fromkeys(ways, float("inf"))
+    for _ in range(DECODE_REPS):
+        for k, read in ways.items():
+            t = time.process_time()
+            for g in groups:
+                read(g)
+            best[k] = min(best[k], (time.process_time() - t) / pairs * 1e3)
+    pa.set_cpu_count(threads)
+    return best
+
+
 def main() -> None:
     import torch
     from torch.utils.data import DataLoader
@@ -204,6 +235,7 @@ def main() -> None:
             dt = time.process_time() - t
             best = dt if best is None else min(best, dt)
         write_index(tmp / "v2", {"train": [info]})
+        decode = decode_ms(tmp / "v2" / "train" / "shard-00000.parquet")
         q_new = shuffle_quality(tmp / "v2", True)  # on the one shard: pair ids repeat in the copies
         q_new_loader = shuffle_quality(tmp / "v2", False)
         infos = [info] + [write_shard(records, tmp / "v2" / "train" / f"shard-{i:05d}.parquet", meta)
@@ -264,6 +296,9 @@ def main() -> None:
         rows.append(f"| reader rows/s, 2 workers, batch 8, every column: {k} | {old_rate:.0f} | {r:.0f} | "
                     f"{r / old_rate:.2f}x | {'>= 1.8x' if target else '-'} | "
                     f"{('met' if r / old_rate >= 1.8 else 'MISSED') if target else '-'} |")
+    rows.append(f"| decode of a schema-2 shard, every stored column, 1 thread, CPU ms per pair: Arrow's "
+                f"read_row_group / the reader's (shards/pages.py) | - | {decode['arrow']:.2f} / {decode['pages']:.2f} | "
+                f"{decode['pages'] / decode['arrow']:.2f}x | - | - |")
     rows += ["", f"Reader rounds (rows/s, alternating): schema 1 {[round(x) for x in rates['old']]}; "
              + "; ".join(f"{k}: {[round(x) for x in v]}" for k, v in rates.items() if k != "old"), "",
              f"Shuffle quality (pairs of one source per batch of {BATCH}, 4 epochs, buffer 64, seed 1): "

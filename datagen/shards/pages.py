@@ -4,15 +4,17 @@ Arrow assembles every list value through its repetition and definition levels, a
 point arrays that bookkeeping costs more than the decompression and the byte-stream-split decode
 together (~0.5 of 0.75 ms per pair for ``target_points``). An "array" field has the same number of
 values in every entry (its ``shape``) and no nulls, so its levels say nothing the schema does not:
-``read_row_group`` decompresses each data page of such a column chunk, steps over the levels and
-decodes the values (PLAIN or BYTE_STREAM_SPLIT) into one numpy array, then wraps it in the same
-Arrow types, so the table equals ``ParquetFile.read_row_group``'s.
+``read_row_group`` decompresses each data page of such a column chunk, checks its levels against
+the shape by their runs (a few per entry) and decodes the values (PLAIN or BYTE_STREAM_SPLIT) into
+one numpy array, then wraps it in the same Arrow types, so the table equals
+``ParquetFile.read_row_group``'s.
 
 Only what the shard writer produces takes this path: data pages v1 or v2 with RLE levels, ZSTD or
 no compression (zstd's decompression checks the exact size the header gives), no dictionary, no
-nulls, page value counts that add up to the fixed shape. Anything else -- another codec or
-encoding, a page header that does not parse or does not add up, sizes beyond the column chunk's
--- is decoded by Arrow instead, whose errors report a corrupt file. No allocation exceeds what the
+nulls, levels and page value counts that add up to the fixed shape. Anything else -- another
+codec or encoding, a page header that does not parse or does not add up, levels other than the
+shape's, sizes beyond the column chunk's -- is decoded by Arrow instead, whose errors report a
+corrupt file (a damaged page reads here as it reads there: tests). No allocation exceeds what the
 footer's row counts and the schema's shapes give, and that only after the column chunk's own sizes
 agree with it.
 """
@@ -32,7 +34,7 @@ except ImportError:  # pragma: no cover - extension not built
     _stream_copy = None
 
 # Parquet's enums (parquet.thrift)
-_DATA_PAGE, _DICTIONARY_PAGE, _DATA_PAGE_V2 = 0, 2, 3
+_DATA_PAGE, _DATA_PAGE_V2 = 0, 3
 _PLAIN, _RLE, _BYTE_STREAM_SPLIT = 0, 3, 9
 _CODECS = {"UNCOMPRESSED": None, "ZSTD": "zstd"}  # codecs whose decompression checks the size
 _WIDTHS = {"FLOAT": 4, "DOUBLE": 8, "INT32": 4, "INT64": 8}  # physical type -> value bytes
@@ -281,10 +283,9 @@ def _numpy_dtype(column) -> tuple[np.dtype, int] | None:
 def read_row_group(pf: pq.ParquetFile, data: pa.Buffer, group: int, columns: list[str],
                    use_threads: bool = True) -> pa.Table:
     """Row group ``group`` of the shard ``pf`` (its bytes ``data``, e.g. a memory map), columns
-    ``columns``: the table ``pf.read_row_group(group, columns=columns, use_threads=use_threads)`` gives, its fixed-shape
-    "array" columns decoded from their pages where they are as the writer makes them (module
-    docstring), the rest by Arrow (``use_threads`` as there). Arrow's errors for what it cannot
-    decode."""
+    ``columns``: the table ``pf.read_row_group(group, columns=columns, use_threads=use_threads)``
+    gives, its fixed-shape "array" columns decoded from their pages where they are as the writer
+    makes them (module docstring), the rest by Arrow. Arrow's errors for what it cannot decode."""
     schema = pf.schema_arrow
     md = pf.metadata
     fast = {}
@@ -293,6 +294,8 @@ def read_row_group(pf: pq.ParquetFile, data: pa.Buffer, group: int, columns: lis
         field = schema.field(name) if name in schema.names else None
         if field is None or FIELDS.get(name) is None or FIELDS[name].kind != "array" or name not in leaf_of:
             continue
+        if field_per(field) == "pair" and "pair_id" not in schema.names:  # it gives each source's targets
+            continue
         typ = field.type.value_type if field_per(field) == "pair" else field.type
         dt = _numpy_dtype(md.schema.column(leaf_of[name]))
         if not pa.types.is_fixed_size_list(typ) or dt is None or metadata_shape(field) is None:
@@ -300,18 +303,15 @@ def read_row_group(pf: pq.ParquetFile, data: pa.Buffer, group: int, columns: lis
         fast[name] = (field, typ, dt)
     if not fast:
         return pf.read_row_group(group, columns=columns, use_threads=use_threads)
-    per_pair = [n for n in fast if field_per(fast[n][0]) == "pair"]
-    counted = "pair_id" if "pair_id" in schema.names else None  # gives each source's target count
+    per_pair = any(field_per(f) == "pair" for f, _, _ in fast.values())
     arrow_cols = [c for c in columns if c not in fast]
-    if per_pair and counted and counted not in arrow_cols:
-        arrow_cols.append(counted)
+    if per_pair and "pair_id" not in arrow_cols:
+        arrow_cols.append("pair_id")
     table = pf.read_row_group(group, columns=arrow_cols, use_threads=use_threads)
     rg = md.row_group(group)
     offsets = None
-    if per_pair:
-        if counted is None:
-            return pf.read_row_group(group, columns=columns, use_threads=use_threads)
-        col = table.column(counted)
+    if per_pair:  # (sources + 1,) int32: where each source's pairs start
+        col = table.column("pair_id")
         col = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
         offsets = col.offsets if col.offset == 0 else pa.array(np.asarray(col.offsets) - col.offsets[0].as_py())
     view = memoryview(data).cast("B")  # unsigned bytes (a pa.Buffer exports signed ones)
