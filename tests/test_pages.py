@@ -185,6 +185,49 @@ def test_thrift_reader_bounds():
     assert pages._struct(memoryview(b"\x15\x06\x15\x08\x11\x00"), 0) == ({1: 3, 2: 4, 3: True}, 6)
 
 
+def _packed(levels: list[int], bits: int) -> bytes:
+    """``levels`` as bit-packed groups of 8 (Parquet's RLE / bit-packed hybrid)."""
+    groups = -(-len(levels) // 8)
+    word = sum(v << (k * bits) for k, v in enumerate(levels))
+    return bytes([groups << 1 | 1]) + word.to_bytes(groups * bits, "little")
+
+
+def test_levels_are_checked_against_the_shape():
+    """Two rows (sources) of 2 and 1 entries of 4 values: repetition 0 starts a row, 1 a row's next
+    entry, 2 the rest; definition levels all 2."""
+    levels = pages._Levels(4, np.array([True, False, True]), 2, 2)
+    rep = [0, 2, 2, 2, 1, 2, 2, 2, 0, 2, 2, 2]
+    levels.check(memoryview(_packed(rep, 2)), 0, 12, rep=True)
+    runs = bytes([1 << 1, 0, 3 << 1, 2, 1 << 1, 1, 3 << 1, 2, 1 << 1, 0, 3 << 1, 2])  # RLE runs, value bytes
+    levels.check(memoryview(runs), 0, 12, rep=True)
+    levels.check(memoryview(bytes([12 << 1, 2])), 0, 12, rep=False)
+    levels.check(memoryview(_packed(rep[4:], 2)), 4, 8, rep=True)  # a page starting at value 4
+    for bad in ([0, 2, 2, 2, 0, 2, 2, 2, 0, 2, 2, 2],   # the second entry as a new row
+                [0, 2, 2, 1, 2, 2, 2, 2, 0, 2, 2, 2],   # an entry of 3
+                [0, 2, 2, 2, 1, 2, 2, 2, 1, 2, 2, 2]):  # the second row merged into the first
+        with pytest.raises(pages._Malformed):
+            levels.check(memoryview(_packed(bad, 2)), 0, 12, rep=True)
+    with pytest.raises(pages._Malformed):  # a run of 2s across an entry start
+        levels.check(memoryview(bytes([1 << 1, 0, 7 << 1, 2, 4 << 1, 2])), 0, 12, rep=True)
+    with pytest.raises(pages._Malformed):  # a null (definition 1)
+        levels.check(memoryview(bytes([5 << 1, 2, 1 << 1, 1, 6 << 1, 2])), 0, 12, rep=False)
+    with pytest.raises((pages._Malformed, IndexError)):  # fewer levels than values
+        levels.check(memoryview(bytes([11 << 1, 2])), 0, 12, rep=False)
+
+
+def test_no_allocation_beyond_the_cap():
+    """A footer that claims a column chunk larger than _MAX_CHUNK_BYTES is Arrow's to decode."""
+    from types import SimpleNamespace
+
+    huge = pages._MAX_CHUNK_BYTES // 4 + 1
+    chunk = SimpleNamespace(compression="ZSTD", has_dictionary_page=False, num_values=huge, encodings=("RLE",),
+                            data_page_offset=4, total_compressed_size=10, total_uncompressed_size=1 << 40)
+    column = SimpleNamespace(max_repetition_level=1, max_definition_level=1)
+    with pytest.raises(pages._Malformed, match="column chunk sizes"):
+        pages._chunk_values(memoryview(bytes(64)), chunk, column, 4, pages._Levels(1, np.ones(1, bool), 1, 1),
+                            huge)
+
+
 def test_without_the_extension(shard, monkeypatch):
     """The byte-stream-split decode in numpy when the native extension is missing: the same table."""
     pf, data = _open(shard)

@@ -15,8 +15,8 @@ nulls, levels and page value counts that add up to the fixed shape. Anything els
 codec or encoding, a page header that does not parse or does not add up, levels other than the
 shape's, sizes beyond the column chunk's -- is decoded by Arrow instead, whose errors report a
 corrupt file (a damaged page reads here as it reads there: tests). No allocation exceeds what the
-footer's row counts and the schema's shapes give, and that only after the column chunk's own sizes
-agree with it.
+footer's row counts and the schema's shapes give, nor _MAX_CHUNK_BYTES, and that only after the
+column chunk's own sizes agree with it.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ _DATA_PAGE, _DATA_PAGE_V2 = 0, 3
 _PLAIN, _RLE, _BYTE_STREAM_SPLIT = 0, 3, 9
 _CODECS = {"UNCOMPRESSED": None, "ZSTD": "zstd"}  # codecs whose decompression checks the size
 _WIDTHS = {"FLOAT": 4, "DOUBLE": 8, "INT32": 4, "INT64": 8}  # physical type -> value bytes
-_MAX_RATIO = 4096  # uncompressed / compressed bytes of a column chunk beyond which Arrow decodes it
+_MAX_CHUNK_BYTES = 1 << 30  # values of one column chunk beyond which Arrow decodes it (a row group of ours: ~6 MB)
 _MAX_DEPTH = 8  # nesting of Thrift structs a page header may have
 
 
@@ -206,8 +206,8 @@ def _chunk_values(data: memoryview, chunk, column, width: int, levels: _Levels, 
         raise _Malformed(f"encodings {chunk.encodings}")
     start, size = chunk.data_page_offset, chunk.total_compressed_size
     nbytes = n_values * width
-    if start < 4 or size < 1 or start + size > len(data) or nbytes > chunk.total_uncompressed_size \
-            or chunk.total_uncompressed_size > _MAX_RATIO * size:
+    if start < 4 or size < 1 or start + size > len(data) or nbytes > min(chunk.total_uncompressed_size,
+                                                                          _MAX_CHUNK_BYTES):
         raise _Malformed("column chunk sizes")
     if column.max_repetition_level != levels.max_rep or column.max_definition_level != levels.max_def:
         raise _Malformed("levels of the column")
@@ -321,13 +321,14 @@ def read_row_group(pf: pq.ParquetFile, data: pa.Buffer, group: int, columns: lis
             starts = np.asarray(offsets)
             first = np.zeros(int(starts[-1]), bool)
             first[starts[:-1][np.diff(starts) > 0]] = True
-            levels = _Levels(typ.list_size, first, 2, 2)
+            shape = (typ.list_size, first, 2, 2)
         else:
-            levels = _Levels(typ.list_size, np.ones(rg.num_rows, bool), 1, 1)
+            shape = (typ.list_size, np.ones(rg.num_rows, bool), 1, 1)
         try:
+            levels = _Levels(*shape)
             raw = _chunk_values(view, rg.column(leaf_of[name]), md.schema.column(leaf_of[name]), width, levels,
                                 len(levels.first) * typ.list_size)
-        except (_Malformed, IndexError, OSError, pa.ArrowException):
+        except (_Malformed, IndexError, MemoryError, OSError, pa.ArrowException):
             arrays[name] = pf.read_row_group(group, columns=[name], use_threads=use_threads).column(0)
             continue
         values = pa.array(raw.view(dtype), type=typ.value_type)
