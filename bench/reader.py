@@ -4,6 +4,8 @@ same columns, bytes per pair (float32 / float16 point storage), and the row-grou
 Synthetic full-size pairs (32768 points, 4096 anchors, 512 completion anchors, 67 joints), random
 but valid (``validate.synthetic_record``); random data compresses like real data's low bits.
 Files are freshly written, so reads come from the page cache: this measures decode + conversion.
+The reader against its predecessor (schema 1, the code of before issue 25, in a child process on
+the same real pairs) is ``bench/layout.py``.
 
     python bench/reader.py [--rows 64]
 """
