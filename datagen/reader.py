@@ -25,11 +25,13 @@ each segment once, so steady state touches no fresh pages. Consumer-side tensors
 memory: a segment is not reused while any of its tensors is alive, so keeping a sample is safe
 (it only keeps that segment out of the worker's pool). Each worker decodes with its share of the
 cores as Arrow threads (C // W of C cores for W workers). Without workers, READ_AHEAD row groups
-are decoded by background threads while the consumer works. Shards are memory-mapped (Arrow
-decompresses straight from the page cache, saving a copy of every compressed byte); they are
-written once by atomic rename, never rewritten in place, which a mapping would not survive. Each
-reading thread keeps at most OPEN_SHARDS shards open (least recently used closed first), so a
-dataset of thousands of shards does not exhaust file descriptors.
+are decoded by background threads while the consumer works. The array columns are decoded from
+their Parquet pages by ``shards.pages`` (half of Arrow's decode time), the rest by Arrow. Shards
+are memory-mapped (pages are decompressed straight from the page cache, saving a copy of every
+compressed byte); they are written once by atomic rename, never rewritten in place, which a
+mapping would not survive. Each reading thread keeps at most OPEN_SHARDS shards open (least
+recently used closed first), so a dataset of thousands of shards does not exhaust file
+descriptors.
 
 Splitting: the work unit is one Parquet row group (whole sources, ``writer.ROW_GROUP_PAIRS``
 pairs at most); rows here are pairs (a source's targets in order). Per epoch the units are
