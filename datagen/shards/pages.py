@@ -40,6 +40,7 @@ _CODECS = {"UNCOMPRESSED": None, "ZSTD": "zstd"}  # codecs whose decompression c
 _WIDTHS = {"FLOAT": 4, "DOUBLE": 8, "INT32": 4, "INT64": 8}  # physical type -> value bytes
 _MAX_CHUNK_BYTES = 1 << 30  # values of one column chunk beyond which Arrow decodes it (a row group of ours: ~6 MB)
 _MAX_DEPTH = 8  # nesting of Thrift structs a page header may have
+_MAX_PACKED = 8192  # bit-packed levels a page may have (the writer's have a few): more, Arrow decodes it
 
 
 class _Malformed(ValueError):
@@ -128,8 +129,6 @@ def _struct(b: memoryview, i: int, depth: int = 0) -> tuple[dict, int]:
 
 
 # --- one column chunk -----------------------------------------------------------------------
-
-_MAX_PACKED = 8192  # bit-packed levels a page may have (the writer's have a few): more, Arrow decodes it
 
 
 class _Levels:
