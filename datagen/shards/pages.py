@@ -37,7 +37,7 @@ except ImportError:  # pragma: no cover - extension not built
 _DATA_PAGE, _DATA_PAGE_V2 = 0, 3
 _PLAIN, _RLE, _BYTE_STREAM_SPLIT = 0, 3, 9
 _CODECS = {"UNCOMPRESSED": None, "ZSTD": "zstd"}  # codecs whose decompression checks the size
-_WIDTHS = {"FLOAT": 4, "DOUBLE": 8, "INT32": 4, "INT64": 8}  # physical type -> value bytes
+_DTYPES = {"FLOAT": np.float32, "DOUBLE": np.float64, "INT32": np.int32, "INT64": np.int64}  # physical type
 _MAX_CHUNK_BYTES = 1 << 30  # values of one column chunk beyond which Arrow decodes it (a row group of ours: ~6 MB)
 _MAX_DEPTH = 8  # nesting of Thrift structs a page header may have
 _MAX_PACKED = 8192  # bit-packed levels a page may have (the writer's have a few): more, Arrow decodes it
@@ -269,14 +269,11 @@ def _chunk_values(data: memoryview, chunk, column, width: int, levels: _Levels, 
 
 
 def _numpy_dtype(column) -> tuple[np.dtype, int] | None:
-    phys = column.physical_type
-    if phys == "FIXED_LEN_BYTE_ARRAY" and column.length == 2 and str(column.logical_type) == "Float16":
+    """(numpy dtype, value bytes) of a leaf column's values, None for a type the fast path lacks."""
+    if column.physical_type == "FIXED_LEN_BYTE_ARRAY" and column.length == 2 and str(column.logical_type) == "Float16":
         return np.dtype(np.float16), 2
-    width = _WIDTHS.get(phys)
-    if width is None:
-        return None
-    kinds = {"FLOAT": np.float32, "DOUBLE": np.float64, "INT32": np.int32, "INT64": np.int64}
-    return np.dtype(kinds[phys]), width
+    dtype = _DTYPES.get(column.physical_type)
+    return None if dtype is None else (np.dtype(dtype), np.dtype(dtype).itemsize)
 
 
 def read_row_group(pf: pq.ParquetFile, data: pa.Buffer, group: int, columns: list[str],
