@@ -19,7 +19,7 @@ folder and run in a child process on the same records (pickled as field dicts). 
 - shuffle quality: the mean and max number of pairs of one source in a batch of 8 (both
   layouts, the same seed and buffer), against ~1.3 for batches drawn uniformly;
 - the decode of a schema-2 shard's row groups, every stored column, one Arrow thread, CPU ms per
-  pair: Arrow's ``read_row_group`` against ``shards.pages.read_row_group`` (the reader's), best
+  pair: Arrow's ``read_row_group`` against ``shards.pages.PageReader``'s (the reader's), best
   of DECODE_REPS alternating rounds.
 
     python bench/layout.py
@@ -179,20 +179,19 @@ def shuffle_quality(root: Path, batch_mode: bool) -> tuple[float, int]:
 
 def decode_ms(path: Path) -> dict[str, float]:
     """CPU ms per pair to decode every row group of ``path`` (every stored column, one Arrow
-    thread): Arrow's ``read_row_group`` and ``pages.read_row_group``, best of DECODE_REPS rounds."""
+    thread): Arrow's ``read_row_group`` and ``pages.PageReader``'s, best of DECODE_REPS rounds."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     from datagen.shards import pages, row_group_pairs
 
     threads = pa.cpu_count()
     pa.set_cpu_count(1)
-    mapped = pa.memory_map(str(path))
-    pf, data = pq.ParquetFile(mapped), mapped.read_buffer()
+    reader = pages.PageReader.open(path)
+    pf = reader.file
     names, groups = pf.schema_arrow.names, range(pf.metadata.num_row_groups)
     pairs = sum(row_group_pairs(pf.metadata))
     ways = {"arrow": lambda g: pf.read_row_group(g, columns=names, use_threads=False),
-            "pages": lambda g: pages.read_row_group(pf, data, g, names, use_threads=False)}
+            "pages": lambda g: reader.read_row_group(g, names, use_threads=False)}
     best = dict.fromkeys(ways, float("inf"))
     for _ in range(DECODE_REPS):
         for k, read in ways.items():

@@ -190,14 +190,13 @@ class _Shards:
         files = self._local.__dict__.setdefault("files", collections.OrderedDict())  # one thread's, LRU
         shard, group, _ = self.units[u]
         try:
-            opened = files.pop(shard, None)
-            if opened is None:
-                mapped = pa.memory_map(self.paths[shard])
-                opened = (pq.ParquetFile(mapped), mapped.read_buffer())  # the buffer: the whole map, no copy
+            reader = files.pop(shard, None)
+            if reader is None:
+                reader = pages.PageReader.open(self.paths[shard])
                 while len(files) >= OPEN_SHARDS:
                     files.popitem(last=False)  # closed once unreferenced (decoded tables keep their memory)
-            files[shard] = opened
-            return pages.read_row_group(*opened, group, self.stored, use_threads=_arrow_threads() > 1)
+            files[shard] = reader
+            return reader.read_row_group(group, self.stored, use_threads=_arrow_threads() > 1)
         except (OSError, pa.ArrowException) as e:
             raise _read_error(self.paths[shard], group, e) from e
 

@@ -43,7 +43,7 @@ def _open(path: Path):
 
 
 def _arrow_reads(monkeypatch) -> list[list[str]]:
-    """The column lists that pages.read_row_group hands to Arrow from now on."""
+    """The column lists that a PageReader hands to Arrow from now on."""
     calls = []
     real = pq.ParquetFile.read_row_group
 
@@ -66,24 +66,34 @@ def test_equals_arrow_and_decodes_the_arrays_itself(shard, monkeypatch):
     want = [[pf.read_row_group(g, columns=cols) for g in range(pf.metadata.num_row_groups)]
             for cols in (names, ["target_points", "pair_id"], ["source_points"], ["to_asset", "target_anchors"])]
     calls = _arrow_reads(monkeypatch)
+    reader = pages.PageReader(pf, data)
     for tables, cols in zip(want, (names, ["target_points", "pair_id"], ["source_points"], ["to_asset", "target_anchors"])):
         for g, ref in enumerate(tables):
-            got = pages.read_row_group(pf, data, g, cols)
+            got = reader.read_row_group(g, cols)
             assert got.equals(ref) and got.schema.equals(ref.schema, check_metadata=True), (cols, g)
             assert got.column_names == ref.column_names
     assert calls and all(not set(c) & set(ARRAYS) for c in calls), calls  # Arrow decoded none of the arrays
 
 
-def test_ground_truth_columns_take_the_fast_path(tmp_path, monkeypatch):
-    path = _shard(tmp_path, eval={"surface": 30, "volume": 20, "near": 10, "surface_mode": "outer"})
+def _read_as_arrow(path: Path, monkeypatch) -> set[str]:
+    """Every row group of ``path``, all columns, through a PageReader: asserts each table equals
+    Arrow's; returns the columns the PageReader had Arrow decode."""
     pf, data = _open(path)
     names = pf.schema_arrow.names
     refs = [pf.read_row_group(g, columns=names) for g in range(pf.metadata.num_row_groups)]
     calls = _arrow_reads(monkeypatch)
+    reader = pages.PageReader(pf, data)
     for g, ref in enumerate(refs):
-        assert pages.read_row_group(pf, data, g, names).equals(ref)
+        assert reader.read_row_group(g, names).equals(ref)
+    return {c for call in calls for c in call}
+
+
+def test_ground_truth_columns_take_the_fast_path(tmp_path, monkeypatch):
+    path = _shard(tmp_path, eval={"surface": 30, "volume": 20, "near": 10, "surface_mode": "outer"})
+    by_arrow = _read_as_arrow(path, monkeypatch)
+    names = pq.ParquetFile(path).schema_arrow.names
     fixed = [n for n in names if pages.FIELDS[n].kind == "array" and pages.FIELDS[n].dtype != "bool"]
-    assert len(fixed) > len(ARRAYS) and all(not set(c) & set(fixed) for c in calls)  # bits: Arrow's
+    assert len(fixed) > len(ARRAYS) and not by_arrow & set(fixed)  # bits: Arrow's
 
 
 def _rewrite(path: Path, dst: Path, **options) -> Path:
@@ -109,13 +119,7 @@ def _rewrite(path: Path, dst: Path, **options) -> Path:
 ])
 def test_other_writers_options(tmp_path, monkeypatch, options, fast):
     path = _rewrite(_shard(tmp_path), tmp_path / "other.parquet", **options)
-    pf, data = _open(path)
-    names = pf.schema_arrow.names
-    refs = [pf.read_row_group(g, columns=names) for g in range(pf.metadata.num_row_groups)]
-    calls = _arrow_reads(monkeypatch)
-    for g, ref in enumerate(refs):
-        assert pages.read_row_group(pf, data, g, names).equals(ref)
-    by_arrow = {c for call in calls for c in call}
+    by_arrow = _read_as_arrow(path, monkeypatch)
     assert (not by_arrow & set(ARRAYS)) == fast, sorted(by_arrow & set(ARRAYS))
 
 
@@ -141,7 +145,7 @@ def _same(a: pa.Table, b: pa.Table) -> bool:
 
 def _outcome(pf, data, g, cols, fast: bool):
     try:
-        return pages.read_row_group(pf, data, g, cols) if fast else pf.read_row_group(g, columns=cols)
+        return pages.PageReader(pf, data).read_row_group(g, cols) if fast else pf.read_row_group(g, columns=cols)
     except (OSError, pa.ArrowException):
         return "error"
 
@@ -222,10 +226,8 @@ def test_no_allocation_beyond_the_cap():
     huge = pages._MAX_CHUNK_BYTES // 4 + 1
     chunk = SimpleNamespace(compression="ZSTD", has_dictionary_page=False, num_values=huge, encodings=("RLE",),
                             data_page_offset=4, total_compressed_size=10, total_uncompressed_size=1 << 40)
-    column = SimpleNamespace(max_repetition_level=1, max_definition_level=1)
     with pytest.raises(pages._Malformed, match="column chunk sizes"):
-        pages._chunk_values(memoryview(bytes(64)), chunk, column, 4, pages._Levels(1, np.ones(1, bool), 1, 1),
-                            huge)
+        pages._chunk_values(memoryview(bytes(64)), chunk, 4, pages._Levels(1, np.ones(1, bool), 1, 1), huge)
 
 
 def test_without_the_extension(shard, monkeypatch):
@@ -234,7 +236,7 @@ def test_without_the_extension(shard, monkeypatch):
     names = pf.schema_arrow.names
     ref = pf.read_row_group(1, columns=names)
     monkeypatch.setattr(pages, "_stream_copy", None)
-    assert pages.read_row_group(pf, data, 1, names).equals(ref)
+    assert pages.PageReader(pf, data).read_row_group(1, names).equals(ref)
 
 
 def test_byte_stream_join_matches_numpy():

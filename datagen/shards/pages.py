@@ -4,10 +4,10 @@ Arrow assembles every list value through its repetition and definition levels, a
 point arrays that bookkeeping costs more than the decompression and the byte-stream-split decode
 together (~0.5 of 0.75 ms per pair for ``target_points``). An "array" field has the same number of
 values in every entry (its ``shape``) and no nulls, so its levels say nothing the schema does not:
-``read_row_group`` decompresses each data page of such a column chunk, checks its levels against
-the shape by their runs (a few per entry) and decodes the values (PLAIN or BYTE_STREAM_SPLIT) into
-one numpy array, then wraps it in the same Arrow types, so the table equals
-``ParquetFile.read_row_group``'s.
+``PageReader.read_row_group`` decompresses each data page of such a column chunk, checks its
+levels against the shape by their runs (a few per entry) and decodes the values (PLAIN or
+BYTE_STREAM_SPLIT) into one numpy array, then wraps it in the same Arrow types, so the table
+equals ``ParquetFile.read_row_group``'s.
 
 Only what the shard writer produces takes this path: data pages v1 or v2 with RLE levels, ZSTD or
 no compression (zstd's decompression checks the exact size the header gives), no dictionary, no
@@ -20,6 +20,8 @@ column chunk's own sizes agree with it.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -137,8 +139,6 @@ class _Levels:
     else a row's next element (level ``max_rep - 1``); every other value repeats at ``max_rep``."""
 
     def __init__(self, size: int, first: np.ndarray, max_rep: int, max_def: int):
-        if size < 1 or not 1 <= max_rep <= 2 or max_def < max_rep:
-            raise _Malformed(f"levels {max_rep} / {max_def} for entries of {size}")
         self.size, self.first, self.max_rep, self.max_def = size, first, max_rep, max_def
 
     def _want(self, p: int) -> int:
@@ -195,7 +195,7 @@ def _v1_levels(page: memoryview, i: int) -> tuple[memoryview, int]:
     return page[i + 4:i + 4 + n], i + 4 + n
 
 
-def _chunk_values(data: memoryview, chunk, column, width: int, levels: _Levels, n_values: int) -> np.ndarray:
+def _chunk_values(data: memoryview, chunk, width: int, levels: _Levels, n_values: int) -> np.ndarray:
     """The ``n_values`` values of one column chunk as (n_values * width,) uint8, or _Malformed
     (``levels``: what its levels must be)."""
     codec_name = _CODECS.get(chunk.compression, False)
@@ -208,8 +208,6 @@ def _chunk_values(data: memoryview, chunk, column, width: int, levels: _Levels, 
     if start < 4 or size < 1 or start + size > len(data) or nbytes > min(chunk.total_uncompressed_size,
                                                                           _MAX_CHUNK_BYTES):
         raise _Malformed("column chunk sizes")
-    if column.max_repetition_level != levels.max_rep or column.max_definition_level != levels.max_def:
-        raise _Malformed("levels of the column")
     codec = None if codec_name is None else pa.Codec(codec_name)
     out = np.empty(nbytes, np.uint8)
     done, i, end = 0, start, start + size  # values so far, the next page header, the chunk's end
@@ -276,60 +274,92 @@ def _numpy_dtype(column) -> tuple[np.dtype, int] | None:
     return None if dtype is None else (np.dtype(dtype), np.dtype(dtype).itemsize)
 
 
-def read_row_group(pf: pq.ParquetFile, data: pa.Buffer, group: int, columns: list[str],
-                   use_threads: bool = True) -> pa.Table:
-    """Row group ``group`` of the shard ``pf`` (its bytes ``data``, e.g. a memory map), columns
-    ``columns``: the table ``pf.read_row_group(group, columns=columns, use_threads=use_threads)``
-    gives, its fixed-shape "array" columns decoded from their pages where they are as the writer
-    makes them (module docstring), the rest by Arrow. Arrow's errors for what it cannot decode."""
-    schema = pf.schema_arrow
-    md = pf.metadata
-    fast = {}
-    leaf_of = {md.schema.column(j).path.split(".")[0]: j for j in range(md.num_columns)}
-    for name in columns:
-        field = schema.field(name) if name in schema.names else None
-        if field is None or FIELDS.get(name) is None or FIELDS[name].kind != "array" or name not in leaf_of:
-            continue
-        if field_per(field) == "pair" and "pair_id" not in schema.names:  # it gives each source's targets
-            continue
-        typ = field.type.value_type if field_per(field) == "pair" else field.type
-        dt = _numpy_dtype(md.schema.column(leaf_of[name]))
-        if not pa.types.is_fixed_size_list(typ) or dt is None or metadata_shape(field) is None:
-            continue
-        fast[name] = (field, typ, dt)
-    if not fast:
-        return pf.read_row_group(group, columns=columns, use_threads=use_threads)
-    per_pair = any(field_per(f) == "pair" for f, _, _ in fast.values())
-    arrow_cols = [c for c in columns if c not in fast]
-    if per_pair and "pair_id" not in arrow_cols:
-        arrow_cols.append("pair_id")
-    table = pf.read_row_group(group, columns=arrow_cols, use_threads=use_threads)
-    rg = md.row_group(group)
-    offsets = None
-    if per_pair:  # (sources + 1,) int32: where each source's pairs start
-        col = table.column("pair_id")
-        col = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
-        offsets = col.offsets if col.offset == 0 else pa.array(np.asarray(col.offsets) - col.offsets[0].as_py())
-    view = memoryview(data).cast("B")  # unsigned bytes (a pa.Buffer exports signed ones)
-    arrays = {}
-    for name, (field, typ, (dtype, width)) in fast.items():
-        if field_per(field) == "pair":  # a source's first pair starts its row
+class _Fixed(NamedTuple):
+    """A column the fast path decodes: its field, its entries' type, leaf column, dtype and width."""
+
+    field: pa.Field
+    entry: pa.FixedSizeListType
+    leaf: int
+    dtype: np.dtype
+    width: int
+    per_pair: bool
+
+
+class PageReader:
+    """One shard (``pf``, a ``ParquetFile``, and ``data``, its bytes, e.g. a memory map) read row
+    group by row group, its fixed-shape "array" columns decoded from their pages (module
+    docstring). What to decode how is worked out once per column list."""
+
+    def __init__(self, pf: pq.ParquetFile, data: pa.Buffer):
+        self.file, self.metadata, self.schema = pf, pf.metadata, pf.schema_arrow
+        self._data = memoryview(data).cast("B")  # unsigned bytes (a pa.Buffer exports signed ones)
+        self._plans: dict[tuple[str, ...], tuple] = {}
+
+    @classmethod
+    def open(cls, path) -> "PageReader":
+        """The shard at ``path``, memory-mapped (one map for Arrow and the pages)."""
+        mapped = pa.memory_map(str(path))
+        return cls(pq.ParquetFile(mapped), mapped.read_buffer())  # the buffer: the whole map, no copy
+
+    def _plan(self, columns: tuple[str, ...]) -> tuple[dict[str, _Fixed], list[str], pa.Schema]:
+        """(the fast path's columns, the columns Arrow decodes, the table's schema)."""
+        plan = self._plans.get(columns)
+        if plan is not None:
+            return plan
+        schema, md = self.schema, self.metadata
+        leaf_of = {md.schema.column(j).path.split(".")[0]: j for j in range(md.num_columns)}
+        fast = {}
+        for name in columns:
+            if name not in schema.names or name not in FIELDS or FIELDS[name].kind != "array" or name not in leaf_of:
+                continue
+            field = schema.field(name)
+            per_pair = field_per(field) == "pair"
+            if per_pair and "pair_id" not in schema.names:  # it gives each source's targets
+                continue
+            entry = field.type.value_type if per_pair else field.type
+            column = md.schema.column(leaf_of[name])
+            dt = _numpy_dtype(column)
+            levels = (2, 2) if per_pair else (1, 1)  # what the writer's non-null lists have
+            if not pa.types.is_fixed_size_list(entry) or entry.list_size < 1 or dt is None \
+                    or metadata_shape(field) is None \
+                    or (column.max_repetition_level, column.max_definition_level) != levels:
+                continue
+            fast[name] = _Fixed(field, entry, leaf_of[name], *dt, per_pair)
+        arrow = [c for c in columns if c not in fast]
+        if any(f.per_pair for f in fast.values()) and "pair_id" not in arrow:
+            arrow.append("pair_id")
+        plan = fast, arrow, pa.schema([schema.field(c) for c in columns], metadata=schema.metadata)
+        self._plans[columns] = plan
+        return plan
+
+    def read_row_group(self, group: int, columns: list[str], use_threads: bool = True) -> pa.Table:
+        """Row group ``group``, columns ``columns``: the table
+        ``ParquetFile.read_row_group(group, columns=columns, use_threads=use_threads)`` gives, its
+        fixed-shape array columns decoded from their pages where they are as the writer makes them,
+        the rest by Arrow. Arrow's errors for what it cannot decode."""
+        columns = tuple(columns)
+        fast, arrow, out_schema = self._plan(columns)
+        if not fast:
+            return self.file.read_row_group(group, columns=list(columns), use_threads=use_threads)
+        table = self.file.read_row_group(group, columns=arrow, use_threads=use_threads)
+        rg = self.metadata.row_group(group)
+        offsets = first = None
+        if any(f.per_pair for f in fast.values()):  # (sources + 1,) int32: where each source's pairs start
+            col = table.column("pair_id")
+            col = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
+            offsets = col.offsets if col.offset == 0 else pa.array(np.asarray(col.offsets) - col.offsets[0].as_py())
             starts = np.asarray(offsets)
-            first = np.zeros(int(starts[-1]), bool)
+            first = np.zeros(int(starts[-1]), bool)  # (pairs,) a source's first pair starts its row
             first[starts[:-1][np.diff(starts) > 0]] = True
-            shape = (typ.list_size, first, 2, 2)
-        else:
-            shape = (typ.list_size, np.ones(rg.num_rows, bool), 1, 1)
-        try:
-            levels = _Levels(*shape)
-            raw = _chunk_values(view, rg.column(leaf_of[name]), md.schema.column(leaf_of[name]), width, levels,
-                                len(levels.first) * typ.list_size)
-        except (_Malformed, IndexError, MemoryError, OSError, pa.ArrowException):
-            arrays[name] = pf.read_row_group(group, columns=[name], use_threads=use_threads).column(0)
-            continue
-        values = pa.array(raw.view(dtype), type=typ.value_type)
-        inner = pa.FixedSizeListArray.from_arrays(values, type=typ)
-        arrays[name] = pa.ListArray.from_arrays(offsets, inner, type=field.type) if field_per(field) == "pair" \
-            else inner
-    out = [arrays[c] if c in arrays else table.column(c) for c in columns]
-    return pa.Table.from_arrays(out, schema=pa.schema([schema.field(c) for c in columns], metadata=schema.metadata))
+        rows = np.ones(rg.num_rows, bool)  # a source's entry starts its row
+        arrays = {}
+        for name, f in fast.items():
+            levels = _Levels(f.entry.list_size, first, 2, 2) if f.per_pair else _Levels(f.entry.list_size, rows, 1, 1)
+            try:
+                raw = _chunk_values(self._data, rg.column(f.leaf), f.width, levels, len(levels.first) * f.entry.list_size)
+            except (_Malformed, IndexError, MemoryError, OSError, pa.ArrowException):
+                arrays[name] = self.file.read_row_group(group, columns=[name], use_threads=use_threads).column(0)
+                continue
+            inner = pa.FixedSizeListArray.from_arrays(pa.array(raw.view(f.dtype), type=f.entry.value_type), type=f.entry)
+            arrays[name] = pa.ListArray.from_arrays(offsets, inner, type=f.field.type) if f.per_pair else inner
+        return pa.Table.from_arrays([arrays[c] if c in arrays else table.column(c) for c in columns], schema=out_schema)
