@@ -15,7 +15,8 @@ folder and run in a child process on the same records (pickled as field dicts). 
   ``PairDataset(batch_size=8)`` + ``DataLoader(batch_size=None)`` (and, for reference, with
   DataLoader batching); COPIES shards of the pairs (distinct files, epochs of COPIES x the pairs),
   persistent workers warmed by one epoch, page-cached files, best of READ_REPS epochs, rounds
-  alternating between the two processes;
+  alternating between the two processes (the verdict on best over best; the median of the
+  rounds' ratios beside it, as the machine's speed drifts within a run);
 - shuffle quality: the mean and max number of pairs of one source in a batch of 8 (both
   layouts, the same seed and buffer), against ~1.3 for batches drawn uniformly;
 - the decode of a schema-2 shard's row groups, every stored column, one Arrow thread, CPU ms per
@@ -291,9 +292,11 @@ def main() -> None:
     ]
     for k in loaders:
         r = max(rates[k])
+        paired = float(np.median(np.array(rates[k]) / np.array(rates["old"])))  # each round's ratio
         target = "PairDataset(batch_size" in k
         rows.append(f"| reader rows/s, 2 workers, batch 8, every column: {k} | {old_rate:.0f} | {r:.0f} | "
-                    f"{r / old_rate:.2f}x | {'>= 1.8x' if target else '-'} | "
+                    f"{r / old_rate:.2f}x (median of the rounds' ratios {paired:.2f}x) | "
+                    f"{'>= 1.8x' if target else '-'} | "
                     f"{('met' if r / old_rate >= 1.8 else 'MISSED') if target else '-'} |")
     rows.append(f"| decode of a schema-2 shard, every stored column, 1 thread, CPU ms per pair: Arrow's "
                 f"read_row_group / the reader's (shards/pages.py) | - | {decode['arrow']:.2f} / {decode['pages']:.2f} | "
